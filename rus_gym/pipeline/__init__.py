@@ -1,0 +1,1 @@
+"""rus_gym.pipeline."""
