@@ -31,7 +31,7 @@ class UnknownNameError(RusGymError, KeyError):
 
 
 class CorruptFileError(RusGymError, ValueError):
-    """A file (cache entry, model, video, label map) that exists but cannot be read as what it claims to be."""
+    """A file (cache entry, model, video, label map) that exists but cannot be read as what it claims."""
 
 
 class DegenerateInputError(RusGymError, ValueError):

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Benchmark", "Reference", "Result", "median_time", "register", "registry", "discover"]
+__all__ = ["Benchmark", "Reference", "Result", "discover", "median_time", "register", "registry"]
 
 
 @dataclass(frozen=True)

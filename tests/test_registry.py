@@ -1,0 +1,39 @@
+"""Walks the registration table of rus_gym: every id is versioned, constructible and unique."""
+
+from __future__ import annotations
+
+import re
+
+import gymnasium as gym
+import pytest
+
+import rus_gym
+from rus_gym.errors import UnknownNameError, check_choice
+
+IDS = [spec["id"] for spec in rus_gym.ENVIRONMENTS]
+
+
+def test_table_is_flat_and_versioned():
+    assert len(set(IDS)) == len(IDS)
+    for spec in rus_gym.ENVIRONMENTS:
+        assert re.fullmatch(r"Rus[A-Z][A-Za-z0-9]*-v\d+", spec["id"]), spec["id"]
+        assert isinstance(spec["entry_point"], str) and ":" in spec["entry_point"]
+        assert spec.get("max_episode_steps") is None or spec["max_episode_steps"] > 0
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_registered_and_constructible(env_id):
+    assert env_id in gym.registry
+    env = gym.make(env_id)
+    try:
+        obs, info = env.reset(seed=0)
+        assert env.observation_space.contains(obs)
+    finally:
+        env.close()
+
+
+def test_unknown_name_suggests_closest():
+    with pytest.raises(UnknownNameError, match="did you mean 'RusCardiac-v0'") as e:
+        check_choice("env_id", "RusCardaic-v0", ["RusCardiac-v0", "RusMuscle-v0"])
+    assert "Allowed: RusCardiac-v0, RusMuscle-v0" in str(e.value)
+    assert isinstance(e.value, KeyError)
