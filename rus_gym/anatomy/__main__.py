@@ -1,0 +1,62 @@
+"""Command line: ``python -m rus_gym.anatomy show ID|PHANTOM --out fig.png`` and ``… params ID``.
+
+``show`` draws the skin height map with the keypoints and label slices through the heart, liver and
+kidneys (phantoms: through the block); ``params`` prints a subject's parameters (lengths in mm, angles
+in degrees, as the CLI edge of the project requires).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from rus_gym.anatomy.params import RANGES, draw_params
+from rus_gym.anatomy.phantoms import PHANTOMS, phantom
+from rus_gym.anatomy.subject import Subject, make_subject
+from rus_gym.errors import UnknownNameError
+
+
+def _subject(spec: str) -> Subject:
+    if spec.lstrip("-").isdigit():
+        return make_subject(int(spec))
+    if spec in PHANTOMS:
+        return phantom(spec)
+    raise UnknownNameError("subject", spec, ["<integer id>", *PHANTOMS])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m rus_gym.anatomy", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sh = sub.add_parser("show", help="draw a subject or phantom to a PNG")
+    sh.add_argument("subject", help="subject id (0–1199) or phantom name: " + ", ".join(PHANTOMS))
+    sh.add_argument("--out", required=True, help="output PNG path")
+    sh.add_argument("--dpi", type=int, default=110)
+    pp = sub.add_parser("params", help="print the drawn parameters of a subject id")
+    pp.add_argument("subject", type=int)
+    args = ap.parse_args(argv)
+    try:
+        if args.cmd == "show":
+            from rus_gym.anatomy.views import render_subject
+
+            out = render_subject(_subject(args.subject), args.out, dpi=args.dpi)
+            print(f"wrote {out}")
+        else:
+            for name, value in draw_params(args.subject).as_dict().items():
+                unit = RANGES.get(name, (0, 0, ""))[2]
+                if unit == "m":
+                    print(f"{name}_mm = {float(value) * 1e3:.1f}")
+                elif unit == "rad":
+                    print(f"{name}_deg = {np.rad2deg(float(value)):.1f}")
+                else:
+                    print(f"{name} = {value}")
+    except (UnknownNameError, ValueError, TypeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
