@@ -1,0 +1,356 @@
+"""Numba kernels of the ray-based B-mode simulator (see :mod:`rus_gym.ultrasound.simulator` for the model).
+
+Kept separate so the physics reads in one place and the compiled code is cached (``cache=True``).
+All arrays are preallocated by the caller; nothing here allocates per frame except tiny scalars.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+LN10_OVER_10 = math.log(10.0) / 10.0
+TEX_SCALE = 1.0 / 32.0
+"""Texture records are int8: value = stored · TEX_SCALE for the phasor and the amplitude deviate (±3.97);
+the presence value is stored as u − 128."""
+
+
+@intrinsic
+def _voidptr(typingctx, src):  # pragma: no cover - compile-time
+    """int64 address → void* (to view the subject's label arrays in place, see :func:`march`)."""
+    sig = types.voidptr(src)
+
+    def codegen(cgctx, builder, sig, args):
+        return builder.inttoptr(args[0], cgutils.voidptr_t)
+
+    return sig, codegen
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _vidx(o, i, j, k, ny, nz):  # pragma: no cover - jit
+    """Flat index of voxel (i, j, k) of a C-ordered volume starting at ``o``."""
+    return o + (i * ny + j) * nz + k
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _ray_volume_setup(ox, oy, oz, dx, dy, dz, vol_shape, vol_inv_sp, vol_org, n_vol, f0, df, t_in, t_out):
+    """Per volume: fractional voxel index along the ray ``f(r) = f0 + df · r`` (offset by ½ so that ``int``
+    rounds to the nearest voxel) and the range interval ``[t_in, t_out)`` where the ray is inside the grid
+    (slab method). Replaces six comparisons per volume and sample by two.
+    """  # pragma: no cover - jit
+    for v in range(n_vol):
+        lo = -1e30
+        hi = 1e30
+        for a in range(3):
+            o = (ox, oy, oz)[a]
+            d = (dx, dy, dz)[a]
+            f = (o - vol_org[v, a]) * vol_inv_sp[v, a] + 0.5
+            g = d * vol_inv_sp[v, a]
+            f0[v, a] = f
+            df[v, a] = g
+            n = vol_shape[v, a]
+            if abs(g) < 1e-12:
+                if f < 0.0 or f >= n:
+                    lo = 1e30
+                    hi = -1e30
+            else:
+                a0 = (0.0 - f) / g
+                a1 = (n - f) / g
+                if a0 > a1:
+                    a0, a1 = a1, a0
+                lo = max(lo, a0)
+                hi = min(hi, a1)
+        t_in[v] = lo
+        t_out[v] = hi
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _lookup(ro, f0, df, t_in, t_out, vol_data, vol_off, vol_shape, n_vol):  # pragma: no cover - jit
+    """Label at range ``ro`` of the current ray: first volume (finest first) containing it; 0 (air) outside.
+
+    ``vol_data`` is a byte view spanning all volumes' label arrays in place; volume ``v`` (C order, shape
+    ``vol_shape[v]``) starts at ``vol_off[v]``. Returns ``(label, volume index or −1, i, j, k)``.
+    """
+    for v in range(n_vol):
+        if ro < t_in[v] or ro >= t_out[v]:
+            continue
+        i = min(max(int(f0[v, 0] + df[v, 0] * ro), 0), vol_shape[v, 0] - 1)
+        j = min(max(int(f0[v, 1] + df[v, 1] * ro), 0), vol_shape[v, 1] - 1)
+        k = min(max(int(f0[v, 2] + df[v, 2] * ro), 0), vol_shape[v, 2] - 1)
+        return vol_data[_vidx(vol_off[v], i, j, k, vol_shape[v, 1], vol_shape[v, 2])], v, i, j, k
+    return np.uint8(0), -1, 0, 0, 0
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _ind(data, idx, lab):  # pragma: no cover - jit
+    return 1.0 if data[idx] == lab else 0.0
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _cos_incidence(lab, v, i, j, k, dx, dy, dz, vol_data, vol_off, vol_shape, vol_inv_sp):  # pragma: no cover
+    """|cos θ| between the beam and the normal of the interface entered at voxel (i, j, k) of volume v.
+
+    The normal is the central-difference gradient of the indicator ``label == lab`` (the region entered).
+    """
+    if v < 0:
+        return 1.0
+    ny = vol_shape[v, 1]
+    nz = vol_shape[v, 2]
+    o = vol_off[v]
+    i0 = max(i - 1, 0)
+    i1 = min(i + 1, vol_shape[v, 0] - 1)
+    j0 = max(j - 1, 0)
+    j1 = min(j + 1, ny - 1)
+    k0 = max(k - 1, 0)
+    k1 = min(k + 1, nz - 1)
+    bj = vol_shape[v, 1]
+    bk = vol_shape[v, 2]
+    gx = _ind(vol_data, _vidx(o, i1, j, k, bj, bk), lab) - _ind(vol_data, _vidx(o, i0, j, k, bj, bk), lab)
+    gy = _ind(vol_data, _vidx(o, i, j1, k, bj, bk), lab) - _ind(vol_data, _vidx(o, i, j0, k, bj, bk), lab)
+    gz = _ind(vol_data, _vidx(o, i, j, k1, bj, bk), lab) - _ind(vol_data, _vidx(o, i, j, k0, bj, bk), lab)
+    gx *= vol_inv_sp[v, 0]
+    gy *= vol_inv_sp[v, 1]
+    gz *= vol_inv_sp[v, 2]
+    n = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if n == 0.0:
+        return 1.0
+    return abs(gx * dx + gy * dy + gz * dz) / n
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def march(
+    R,
+    t,
+    origins,
+    dirs,
+    lookup_r,
+    coupling,
+    vol_base,
+    vol_span,
+    vol_off,
+    vol_shape,
+    vol_inv_sp,
+    vol_org,
+    n_vol,
+    amp_step,
+    imped,
+    mu0_u8,
+    mu1,
+    sigma,
+    tex_off,
+    tex,
+    tex_inv,
+    tex_mask,
+    tex_bb,
+    z_couplant,
+    spec_gain,
+    spec_exp,
+    vis_thr,
+    amp_floor,
+    out_re,
+    out_im,
+    out_lab,
+    out_vis,
+):  # pragma: no cover - jit
+    """Ray march of every scanline through the label volumes (Bürger et al. 2013 model).
+
+    Sample ``s`` of line ``l`` looks up the body point ``o_l + d_l · lookup_r[s]`` (``lookup_r`` is the range,
+    minus the near-field compression shift). The two-way *amplitude* ``a = sqrt(I)`` is tracked: per step it
+    is multiplied by ``amp_step[label] = exp(−α₂ dr / 2)`` (two-way intensity ``10^(−2 α f d / 10)``); at a
+    label change the specular echo ``spec_gain · a · sqrt(R) · |cos θ|^spec_exp`` is emitted with
+    ``R = ((Z₂ cos θ − Z₁)/(Z₂ cos θ + Z₁))²`` and ``a`` continues with the two-way transmission ``(1 − R)``;
+    diffuse scattering adds ``a · [u > μ0] · max(μ1 + σ n, 0) · (re + i im)`` from the texture record
+    ``(re, im, n, u)`` of texel (i, j, k), stored flat in 8³-texel bricks (int8; see ``TEX_SCALE``);
+    ``tex_bb`` = log2(bricks per axis).
+    Leading air between the face and
+    the skin is the couplant (gel, impedance ``z_couplant``); ``coupling[l]`` is the line's two-way intensity
+    factor, of which the transmit half (amplitude ``coupling^¼``) is applied here and the receive half in
+    :func:`psf_log`. ``out_vis`` marks samples whose two-way intensity is at least ``vis_thr``. Once the
+    amplitude is below ``amp_floor`` (a tenth of the receiver noise over the largest possible echo) the line
+    is shadowed for good and only labels are looked up.
+    """
+    n_lines = origins.shape[0]
+    n_samp = lookup_r.shape[0]
+    # The subject's label arrays are read in place: one byte view from the lowest of their addresses
+    # (``vol_base``) over ``vol_span`` bytes; only the volumes' own ranges are ever indexed.
+    vol_data = numba.carray(_voidptr(vol_base), (vol_span,), np.uint8)  # type: ignore[call-arg]
+    f0 = np.empty((n_vol, 3))
+    df = np.empty((n_vol, 3))
+    t_in = np.empty(n_vol)
+    t_out = np.empty(n_vol)
+    vis_amp = math.sqrt(vis_thr)
+    for l in range(n_lines):
+        ox = R[0, 0] * origins[l, 0] + R[0, 1] * origins[l, 1] + R[0, 2] * origins[l, 2] + t[0]
+        oy = R[1, 0] * origins[l, 0] + R[1, 1] * origins[l, 1] + R[1, 2] * origins[l, 2] + t[1]
+        oz = R[2, 0] * origins[l, 0] + R[2, 1] * origins[l, 1] + R[2, 2] * origins[l, 2] + t[2]
+        dx = R[0, 0] * dirs[l, 0] + R[0, 1] * dirs[l, 1] + R[0, 2] * dirs[l, 2]
+        dy = R[1, 0] * dirs[l, 0] + R[1, 1] * dirs[l, 1] + R[1, 2] * dirs[l, 2]
+        dz = R[2, 0] * dirs[l, 0] + R[2, 1] * dirs[l, 1] + R[2, 2] * dirs[l, 2]
+        _ray_volume_setup(ox, oy, oz, dx, dy, dz, vol_shape, vol_inv_sp, vol_org, n_vol, f0, df, t_in, t_out)
+        amp = coupling[l] ** 0.25  # transmit half of the two-way intensity factor
+        prev_z = z_couplant
+        prev_lab = -1
+        leading = True
+        for s in range(n_samp):
+            ro = lookup_r[s]
+            px = ox + dx * ro
+            py = oy + dy * ro
+            pz = oz + dz * ro
+            lab, v, i, j, k = _lookup(ro, f0, df, t_in, t_out, vol_data, vol_off, vol_shape, n_vol)
+            out_lab[l, s] = lab
+            if leading and lab == 0:
+                out_re[l, s] = 0.0
+                out_im[l, s] = 0.0
+                out_vis[l, s] = 1 if amp >= vis_amp else 0
+                continue
+            leading = False
+            re = 0.0
+            im = 0.0
+            if amp < amp_floor:
+                # Shadowed below the receiver-noise floor: no visible echo comes back; only labels are needed.
+                out_re[l, s] = 0.0
+                out_im[l, s] = 0.0
+                out_vis[l, s] = 0
+                continue
+            if lab != prev_lab:
+                z2 = imped[lab]
+                if prev_lab >= 0 or prev_z != z2:
+                    c = _cos_incidence(lab, v, i, j, k, dx, dy, dz, vol_data, vol_off, vol_shape, vol_inv_sp)
+                    num = z2 * c - prev_z
+                    den = z2 * c + prev_z
+                    refl = (num / den) ** 2 if den > 0 else 1.0
+                    if refl > 1.0:
+                        refl = 1.0
+                    re += spec_gain * amp * math.sqrt(refl) * c**spec_exp
+                    amp *= 1.0 - refl
+                prev_lab = lab
+                prev_z = z2
+            amp *= amp_step[lab]
+            # Diffuse scattering from the texture fixed in the body frame.
+            if mu1[lab] != 0.0 or sigma[lab] != 0.0:
+                ti = (math.floor(px * tex_inv) + tex_off[lab, 0]) & tex_mask
+                tj = (math.floor(py * tex_inv) + tex_off[lab, 1]) & tex_mask
+                tk = (math.floor(pz * tex_inv) + tex_off[lab, 2]) & tex_mask
+                # Bricked layout (8³ texels per brick, 4 int8 per texel) in one flat array.
+                q = (((((ti >> 3) << tex_bb) | (tj >> 3)) << tex_bb | (tk >> 3)) << 11) | (
+                    ((ti & 7) << 8) | ((tj & 7) << 5) | ((tk & 7) << 2)
+                )
+                # Branch-free: presence is a coin flip per texel; a branch would mispredict half the time.
+                present = 1.0 if tex[q + 3] > mu0_u8[lab] else 0.0
+                g = max(mu1[lab] + sigma[lab] * TEX_SCALE * tex[q + 2], 0.0) * present
+                a = g * amp * TEX_SCALE
+                re += a * tex[q]
+                im += a * tex[q + 1]
+            out_re[l, s] = re
+            out_im[l, s] = im
+            out_vis[l, s] = 1 if amp >= vis_amp else 0
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def psf_log(
+    in_re,
+    in_im,
+    h_ax,
+    h_lat_t,
+    tap_lo,
+    tap_hi,
+    coupling,
+    noise_re,
+    noise_im,
+    noise_off,
+    noise_level,
+    gain_db,
+    dyn_db,
+    tmp_re,
+    tmp_im,
+    acc_re,
+    acc_im,
+    out_u8,
+    out_env,
+    want_env,
+):  # pragma: no cover - jit
+    """PSF convolution in the analytic (IQ) domain, envelope, TGC and log compression.
+
+    Axial: the complex envelope of the Gaussian-modulated cosine pulse is its Gaussian envelope (the carrier
+    phase is carried by each scatterer's random phase), ``h_ax`` (unit energy). Lateral: Gaussian across
+    lines whose width follows the beam at each range, ``h_lat_t[K + k, s]`` (unit energy over k at each s),
+    zero outside ``tap_lo[K + k] <= s < tap_hi[K + k]`` (wide taps matter in the near field only).
+    Then the receive coupling of the line, receiver noise, ``env = |·|``, ``dB = 20 log10 env + gain_db[s]``,
+    grey ``= 255 (dB + DR)/DR``.
+    ``noise_off + n_lines · n_samples`` must not exceed the noise buffer length. The loops run over whole
+    contiguous rows so that LLVM vectorises them.
+    """
+    n_lines, n_samp = in_re.shape
+    ka = (h_ax.shape[0] - 1) // 2
+    kl = (h_lat_t.shape[0] - 1) // 2
+    for l in range(n_lines):
+        tr = tmp_re[l]
+        ti = tmp_im[l]
+        xr = in_re[l]
+        xi = in_im[l]
+        tr[:] = 0.0
+        ti[:] = 0.0
+        for k in range(-ka, ka + 1):
+            w = np.float32(h_ax[k + ka])
+            lo = max(0, -k)
+            hi = min(n_samp, n_samp - k)
+            tr_ = tr[lo:hi]
+            ti_ = ti[lo:hi]
+            xr_ = xr[lo + k : hi + k]
+            xi_ = xi[lo + k : hi + k]
+            for s in range(hi - lo):
+                tr_[s] += w * xr_[s]
+                ti_[s] += w * xi_[s]
+    inv_dyn = np.float32(255.0 / dyn_db)
+    # 10 log10(p) = 10 log10(2) · log2(p): the envelope power is log-compressed without a square root.
+    c10l2 = np.float32(10.0 * math.log10(2.0))
+    nl = np.float32(noise_level)
+    dyn32 = np.float32(dyn_db)
+    for l in range(n_lines):
+        acc_re[:] = 0.0
+        acc_im[:] = 0.0
+        lo = max(l - kl, 0)
+        hi = min(l + kl, n_lines - 1)
+        for q in range(lo, hi + 1):
+            kk = q - l + kl
+            w = h_lat_t[kk]
+            tr = tmp_re[q]
+            ti = tmp_im[q]
+            s0 = tap_lo[kk]
+            s1 = tap_hi[kk]
+            # Slices with a zero base let LLVM prove unit strides and vectorise (3× faster than indexing).
+            ar_ = acc_re[s0:s1]
+            ai_ = acc_im[s0:s1]
+            w_ = w[s0:s1]
+            tr_ = tr[s0:s1]
+            ti_ = ti[s0:s1]
+            for s in range(s1 - s0):
+                ar_[s] += w_[s] * tr_[s]
+                ai_[s] += w_[s] * ti_[s]
+        base = noise_off + l * n_samp
+        rx = np.float32(coupling[l] ** 0.25)  # receive half of the line's coupling
+        for s in range(n_samp):
+            ar = rx * acc_re[s] + nl * noise_re[base + s]
+            ai = rx * acc_im[s] + nl * noise_im[base + s]
+            acc_re[s] = ar * ar + ai * ai
+        if want_env:
+            for s in range(n_samp):
+                out_env[l, s] = math.sqrt(acc_re[s])
+        # Fast log2 from the IEEE-754 bits (vectorises; |error| < 2e-4 in log2, < 1e-3 dB).
+        bits = acc_re.view(np.int32)
+        for s in range(n_samp):
+            b = max(bits[s], np.int32(1))
+            e = np.float32((b >> 23) - 127)
+            f = np.float32(b & 0x7FFFFF) * np.float32(1.0 / 8388608.0)
+            lg2 = e + f * (
+                np.float32(1.4385477)
+                + f * (np.float32(-0.6780875) + f * (np.float32(0.3236423) - f * np.float32(0.0842923)))
+            )
+            g = (c10l2 * lg2 + gain_db[s] + dyn32) * inv_dyn
+            g = min(max(g, np.float32(0.0)), np.float32(255.0))
+            out_u8[l, s] = np.uint8(g + np.float32(0.5)) if g < np.float32(254.5) else np.uint8(255)

@@ -1,0 +1,107 @@
+"""The simulator and CLI on a real virtual subject (rus_gym.anatomy), and the sweep video."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from rus_gym.anatomy.tissues import label
+from rus_gym.ultrasound import Simulator, coupling_from_gaps, element_gaps, phased_probe
+from rus_gym.ultrasound.__main__ import default_pose_mm_deg, main, parse_pose
+from rus_gym.ultrasound.metrics import ObservationRegion
+
+subject_mod = pytest.importorskip("rus_gym.anatomy.subject")
+
+
+@pytest.fixture(scope="module")
+def subject():  # type: ignore[no-untyped-def]
+    return subject_mod.make_subject(0)
+
+
+def test_parse_pose_uses_mm_and_degrees() -> None:
+    T = parse_pose("10,20,30,180,0,90")
+    np.testing.assert_allclose(T[:3, 3], [0.01, 0.02, 0.03])
+    np.testing.assert_allclose(T[:3, 2], [0, 0, -1], atol=1e-12)  # rx = 180°: beam down
+    with pytest.raises(ValueError, match="pose"):
+        parse_pose("1,2,3")
+
+
+def test_cardiac_window_frame_shows_heart_and_shadows(subject) -> None:  # type: ignore[no-untyped-def]
+    probe = phased_probe()
+    sim = Simulator(subject.volumes_for("cardiac"), probe, seed=0)
+    pose = default_pose_mm_deg(subject, "cardiac")
+    T = parse_pose(",".join(str(v) for v in pose))
+    T[2, 3] -= 1e-3
+    c = coupling_from_gaps(element_gaps(subject.heightmap, T, probe))
+    assert c.sum() > 0.9 * probe.n_lines  # face on the skin, 1 mm indented
+    f = sim.render(T, coupling=c, force=2.5)
+    labs = set(np.unique(f.labels).tolist())
+    assert label("myocardium") in labs or label("blood") in labs
+    fov = sim.fov
+    assert f.bmode[fov].mean() > 10
+    # Shadowed pixels (behind bone/lung) are darker than visible soft tissue.
+    soft = f.visible & fov & (f.bmode > 0)
+    if (~f.visible & fov).sum() > 50:
+        assert f.bmode[~f.visible & fov].mean() < 0.5 * f.bmode[soft].mean()
+    om = ObservationRegion.for_probe(probe, 0.03, 0.12)
+    mu, mu0 = om.means(f.bmode)
+    assert 0 < mu0 < 1 and mu.shape == (24,)
+
+
+def test_cli_render_and_sweep(tmp_path: Path) -> None:
+    out = tmp_path / "img.png"
+    assert (
+        main(
+            [
+                "render",
+                "--subject",
+                "0",
+                "--probe",
+                "phased",
+                "--size",
+                "96",
+                "--scale",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    img = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
+    assert img is not None and img.shape == (96, 96) and img.max() > 100
+    vid = tmp_path / "sweep.avi"
+    assert (
+        main(
+            [
+                "sweep",
+                "--subject",
+                "0",
+                "--probe",
+                "phased",
+                "--size",
+                "64",
+                "--scale",
+                "1",
+                "--frames",
+                "5",
+                "--length-mm",
+                "20",
+                "--out",
+                str(vid),
+            ]
+        )
+        == 0
+    )
+    cap = cv2.VideoCapture(str(vid))
+    n = 0
+    while True:
+        ok, _ = cap.read()
+        if not ok:
+            break
+        n += 1
+    cap.release()
+    assert n == 5
