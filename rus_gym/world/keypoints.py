@@ -1,0 +1,141 @@
+"""A model of a 2-D human keypoint detector (the stand-in for HigherHRNet in Tang et al. 2024).
+
+The subject's 3-D landmarks (COCO-17 order) are projected into the camera image; each detection gets pixel
+noise, a confidence, and a visibility state: *visible*, *occluded* (something — the robot, the probe, the body
+itself — lies in front of the landmark in the depth image) or *out of view* (behind the camera or outside the
+image). Out-of-view (and undefined, NaN) landmarks have NaN pixels and confidence 0, as bottom-up detectors
+return nothing for them.
+
+Any real detector can stand in: implement :class:`KeypointSource` (``detect(...)`` with the same signature and
+return values).
+"""
+
+from __future__ import annotations
+
+from typing import Final, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rus_gym.errors import check_range
+from rus_gym.geometry import as_transform, invert
+from rus_gym.world.camera import CameraIntrinsics
+
+__all__ = ["COCO17", "VISIBILITY", "KeypointDetector", "KeypointSource"]
+
+COCO17: Final = (
+    "nose",
+    "left_eye",
+    "right_eye",
+    "left_ear",
+    "right_ear",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hip",
+    "right_hip",
+    "left_knee",
+    "right_knee",
+    "left_ankle",
+    "right_ankle",
+)
+"""COCO-17 keypoint names in order."""
+
+VISIBILITY: Final = {"out_of_view": 0, "occluded": 1, "visible": 2}
+"""Visibility codes of :meth:`KeypointDetector.detect` (COCO's v = 0, 1, 2)."""
+
+FloatArray = NDArray[np.float64]
+
+
+class KeypointSource(Protocol):
+    """Interface of a 2-D keypoint detector on the scene's camera."""
+
+    def detect(
+        self,
+        keypoints_world: ArrayLike,
+        T_world_camera: ArrayLike,
+        intrinsics: CameraIntrinsics,
+        depth: ArrayLike | None = None,
+    ) -> tuple[FloatArray, FloatArray]:
+        """COCO-17 pixel coordinates (17×2, NaN where not detected) and confidences (17,) in [0, 1]."""
+        ...
+
+
+class KeypointDetector:
+    """Synthetic detector: projection + Gaussian pixel noise + confidence + occlusion and out-of-view
+    handling.
+
+    ``noise_px``: standard deviation of the pixel error of visible landmarks (HigherHRNet-W32 on COCO is
+    accurate to a few pixels at 640×480; default 3 px); occluded landmarks get ``occluded_noise_factor`` times
+    more. A landmark is occluded when the depth image shows a surface more than ``occlusion_tolerance`` in
+    front of it; rus_gym's subjects place their keypoints on the skin above the joint centres, so the default
+    0.05 m only absorbs depth noise and the skin's curvature between a landmark and its pixel. Confidences:
+    visible ~ U(0.75, 0.98), occluded ~ U(0.05, 0.4), out of view 0. Randomness comes only from ``rng``.
+    """
+
+    def __init__(
+        self,
+        noise_px: float = 3.0,
+        rng: np.random.Generator | None = None,
+        *,
+        occlusion_tolerance: float = 0.05,
+        occluded_noise_factor: float = 3.0,
+    ):
+        self.noise_px = check_range("noise_px", noise_px, 0.0, 100.0, "px")
+        self.occlusion_tolerance = check_range("occlusion_tolerance", occlusion_tolerance, 0.0, 2.0, "m")
+        self.occluded_noise_factor = check_range("occluded_noise_factor", occluded_noise_factor, 1.0, 100.0)
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.last_visibility: NDArray[np.int8] | None = None
+
+    def detect(
+        self,
+        keypoints_world: ArrayLike,
+        T_world_camera: ArrayLike,
+        intrinsics: CameraIntrinsics,
+        depth: ArrayLike | None = None,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Detected pixels (17×2; NaN out of view) and confidences (17,); visibility: ``last_visibility``."""
+        kp = np.asarray(keypoints_world, dtype=np.float64)
+        if kp.shape != (17, 3):
+            raise ValueError(
+                f"keypoints_world must be a (17, 3) COCO array (NaN rows allowed), got shape {kp.shape}"
+            )
+        T_cw = invert(as_transform(T_world_camera, "T_world_camera"))
+        p_cam = kp @ T_cw[:3, :3].T + T_cw[:3, 3]
+        uv = intrinsics.project(p_cam)
+        in_view = (
+            np.isfinite(uv).all(axis=1)
+            & np.isfinite(kp).all(axis=1)
+            & (uv[:, 0] >= 0)
+            & (uv[:, 0] <= intrinsics.width - 1)
+            & (uv[:, 1] >= 0)
+            & (uv[:, 1] <= intrinsics.height - 1)
+        )
+        occluded = np.zeros(17, dtype=bool)
+        if depth is not None:
+            dimg = np.asarray(depth, dtype=np.float64)
+            if dimg.shape != (intrinsics.height, intrinsics.width):
+                raise ValueError(
+                    f"depth must have shape ({intrinsics.height}, {intrinsics.width}), got {dimg.shape}"
+                )
+            idx = np.flatnonzero(in_view)
+            u = np.rint(uv[idx, 0]).astype(np.int64)
+            v = np.rint(uv[idx, 1]).astype(np.int64)
+            dz = dimg[v, u]
+            occluded[idx] = (dz > 0) & (dz < p_cam[idx, 2] - self.occlusion_tolerance)
+        rng = self.rng
+        sigma = np.where(occluded, self.noise_px * self.occluded_noise_factor, self.noise_px)
+        noisy = uv + rng.normal(0.0, 1.0, (17, 2)) * sigma[:, None]
+        conf = np.where(occluded, rng.uniform(0.05, 0.4, 17), rng.uniform(0.75, 0.98, 17))
+        noisy[~in_view] = np.nan
+        conf[~in_view] = 0.0
+        vis = np.where(
+            in_view,
+            np.where(occluded, VISIBILITY["occluded"], VISIBILITY["visible"]),
+            VISIBILITY["out_of_view"],
+        ).astype(np.int8)
+        self.last_visibility = vis
+        return noisy, conf
