@@ -13,7 +13,9 @@ __version__ = "0.1.0"
 
 # One flat registration table (id, entry point, max_episode_steps, kwargs), as Gymnasium's own.
 # Later issues add rows; tests/test_registry.py walks whatever is here.
-ENVIRONMENTS: Final[tuple[dict[str, Any], ...]] = ()
+ENVIRONMENTS: Final[tuple[dict[str, Any], ...]] = (
+    {"id": "RusCardiac-v0", "entry_point": "rus_gym.envs.cardiac:CardiacEnv", "max_episode_steps": 3000},
+)
 
 
 def _register_all() -> None:

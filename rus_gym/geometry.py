@@ -34,6 +34,7 @@ __all__ = [
     "as_rotation",
     "as_transform",
     "euler_zyx_from_matrix",
+    "interpolate_transform",
     "invert",
     "matrix_from_euler_zyx",
     "matrix_from_quat",
@@ -274,3 +275,24 @@ def pose7_from_transform(T: ArrayLike) -> FloatArray:
     """4×4 transform → ARUS trajectory row ``(x, y, z, qx, qy, qz, qw)``."""
     m = as_transform(T)
     return np.concatenate([m[:3, 3], quat_from_matrix(m[:3, :3])])
+
+
+def interpolate_transform(T0: ArrayLike, T1: ArrayLike, u: float) -> FloatArray:
+    """Pose between ``T0`` (u = 0) and ``T1`` (u = 1): linear in position, spherical-linear (slerp) in rotation
+    along the shorter arc, so the orientation changes at a constant rate without jumps."""
+    a = np.asarray(T0, dtype=np.float64)
+    b = np.asarray(T1, dtype=np.float64)
+    q0 = quat_from_matrix(a[:3, :3])
+    q1 = quat_from_matrix(b[:3, :3])
+    d = float(q0 @ q1)
+    if d < 0.0:
+        q1, d = -q1, -d
+    if d > 0.9995:  # nearly parallel: normalised lerp is exact to rounding
+        q = q0 + u * (q1 - q0)
+    else:
+        th = np.arccos(d)
+        q = (np.sin((1 - u) * th) * q0 + np.sin(u * th) * q1) / np.sin(th)
+    out = np.eye(4)
+    out[:3, :3] = matrix_from_quat(q)
+    out[:3, 3] = (1 - u) * a[:3, 3] + u * b[:3, 3]
+    return out

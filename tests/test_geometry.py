@@ -128,3 +128,17 @@ def test_rotation_about_matches_elementary():
 def test_bad_input_is_named(fn, arg, match):
     with pytest.raises(ValueError, match=match):
         fn(arg) if fn is not g.rotation_about else fn(arg, 1.0)
+
+
+@given(st.integers(0, 10_000), st.floats(0.0, 1.0))
+def test_interpolate_transform_is_geodesic(seed, u):
+    T0 = g.transform(random_rotation(seed), [0.0, 0.0, 0.0])
+    T1 = g.transform(random_rotation(seed + 7), [1.0, 2.0, 3.0])
+    Tu = g.interpolate_transform(T0, T1, u)
+    np.testing.assert_allclose(Tu[:3, 3], [u, 2 * u, 3 * u], atol=1e-12)
+    g.as_rotation(Tu[:3, :3])
+    # the angle from T0 grows linearly along the geodesic: angle(T0, Tu) = u * angle(T0, T1)
+    def ang(A, B):
+        return np.arccos(np.clip((np.trace(A[:3, :3].T @ B[:3, :3]) - 1) / 2, -1, 1))
+    assert ang(T0, Tu) == pytest.approx(u * ang(T0, T1), abs=1e-6)
+    np.testing.assert_allclose(g.interpolate_transform(T0, T1, 1.0), T1, atol=1e-9)

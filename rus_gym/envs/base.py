@@ -1,0 +1,262 @@
+"""Shared machinery of the rus_gym environments.
+
+One concrete environment per paper derives from :class:`RusEnv` (two levels: ``gymnasium.Env`` →
+``RusEnv`` → e.g. ``CardiacEnv``). ``RusEnv`` owns what every scanning task has in common:
+
+* subjects drawn from a split (``"train" | "val" | "test"``) or an explicit id list, with the env's
+  ``np_random``; ``reset(options={"subject": id})`` fixes one;
+* the per-subject task (scene, simulator, scripted plan) built once and cached per process
+  (:meth:`_build_task` of the subclass);
+* action validation (shape, NaN/inf → :class:`ValueError`; out-of-bound values clipped and counted);
+* reward-term bookkeeping: every term in ``info["reward_<name>"]``, the terms sum to the reward;
+* the termination rules shared by the papers' safety limits (force abort, lost contact);
+* the ``rgb_array`` composite render (B-mode frame, force / steering strip, scene view).
+
+Timing (Tang et al. 2024, section 3): one env step is one 30 Hz robot control period; the force loop runs
+at 200 Hz inside it and MuJoCo at ≥ 500 Hz underneath. Images are produced at 50 Hz; of the one or two
+frames that fall inside a control period only the latest can influence the next robot command, so only
+that one is rendered (lazy evaluation — the other would be overwritten before anything reads it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Sequence
+from enum import Enum, StrEnum
+from typing import Any, Generic, TypeVar
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from rus_gym.errors import UnknownNameError, check_choice
+
+CONTROL_HZ = 30.0
+FORCE_HZ = 200.0
+IMAGE_HZ = 50.0
+
+
+class ObsMode(StrEnum):
+    """What the agent observes."""
+
+    IMAGE = "image"  # 1×H×W uint8 B-mode frame
+    FEATURES = "features"  # float32 vector (documented per env)
+    DICT = "dict"  # {"image": ..., "features": ...}
+
+
+class ActionMode(StrEnum):
+    """How the agent's action combines with the paper's law."""
+
+    RESIDUAL = "residual"  # added to the paper's law
+    ABSOLUTE = "absolute"  # replaces it
+
+
+def parse_enum(argument: str, value: Any, enum: type[Enum]) -> Any:
+    """``value`` (an enum member or its string value) as a member of ``enum``; clear error otherwise."""
+    if isinstance(value, enum):
+        return value
+    allowed = [m.value for m in enum]
+    check_choice(argument, value, allowed)
+    return enum(value)
+
+
+def resolve_subjects(subjects: str | int | Sequence[int]) -> list[int]:
+    """Subject ids from a split name or an explicit list; unknown splits and ids raise."""
+    from rus_gym.anatomy import SPLITS  # imported lazily: anatomy builds nothing at import time
+
+    if isinstance(subjects, str):
+        check_choice("subjects", subjects, list(SPLITS))
+        return list(SPLITS[subjects])
+    ids = [subjects] if isinstance(subjects, int | np.integer) else list(subjects)
+    if not ids:
+        raise ValueError("subjects=[] is empty; allowed: a split name (train, val, test) or a non-empty id list")
+    valid: set[int] = set()
+    for r in SPLITS.values():
+        valid.update(r)
+    out = []
+    for s in ids:
+        if isinstance(s, bool) or not isinstance(s, int | np.integer):
+            raise TypeError(f"subjects entries must be integer ids, got {s!r}")
+        if int(s) not in valid:
+            lo = min(valid)
+            hi = max(valid)
+            raise ValueError(f"subject id {s} is not a known subject; allowed: integers in [{lo}, {hi}]")
+        out.append(int(s))
+    return out
+
+
+def check_action(action: Any, shape: tuple[int, ...]) -> tuple[NDArray[np.float64], int]:
+    """Validate an action for a Box[−1, 1] space: returns the clipped action and how many entries were clipped.
+
+    NaN or infinite entries and a wrong shape raise :class:`ValueError` naming the value; finite values
+    outside [−1, 1] are clipped (and counted, so a caller can see its policy saturating).
+    """
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != shape:
+        if a.size == int(np.prod(shape)):
+            a = a.reshape(shape)
+        else:
+            raise ValueError(f"action has shape {a.shape}; allowed: shape {shape} with values in [-1, 1]")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action={a.tolist()} contains NaN or infinite values; allowed: finite values in [-1, 1]")
+    clipped = np.clip(a, -1.0, 1.0)
+    return clipped, int(np.count_nonzero(clipped != a))
+
+
+TaskT = TypeVar("TaskT")
+
+
+class TaskCache(Generic[TaskT]):
+    """A small per-process LRU of built tasks, keyed by subject id (building one takes about a second)."""
+
+    def __init__(self, maxsize: int = 8):
+        self.maxsize = maxsize
+        self._items: OrderedDict[Any, TaskT] = OrderedDict()
+
+    def get(self, key: Any) -> TaskT | None:
+        item = self._items.get(key)
+        if item is not None:
+            self._items.move_to_end(key)
+        return item
+
+    def put(self, key: Any, value: TaskT) -> None:
+        self._items[key] = value
+        self._items.move_to_end(key)
+        while len(self._items) > self.maxsize:
+            self._items.popitem(last=False)
+
+
+class RewardBook:
+    """Named reward terms of one step; ``total`` is their sum, ``info`` their ``reward_<name>`` entries."""
+
+    def __init__(self) -> None:
+        self.terms: dict[str, float] = {}
+
+    def add(self, name: str, value: float) -> None:
+        if not math.isfinite(value):
+            raise FloatingPointError(f"reward term {name!r} is not finite ({value})")
+        self.terms[name] = self.terms.get(name, 0.0) + float(value)
+
+    @property
+    def total(self) -> float:
+        return float(sum(self.terms.values()))
+
+    def info(self) -> dict[str, float]:
+        return {f"reward_{k}": v for k, v in self.terms.items()}
+
+
+class RusEnv(gym.Env[Any, NDArray[np.float32]]):
+    """Base class: subject handling, action checks, reward bookkeeping, safety rules and rendering.
+
+    Subclasses implement :meth:`_build_task`, :meth:`_reset_task`, :meth:`_step_task` and
+    :meth:`_observe`, and set ``action_space`` / ``observation_space`` in ``__init__``.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ)}  # noqa: RUF012
+
+    def __init__(
+        self,
+        *,
+        subjects: str | int | Sequence[int] = "train",
+        obs_mode: str | ObsMode = ObsMode.DICT,
+        action_mode: str | ActionMode = ActionMode.RESIDUAL,
+        render_mode: str | None = None,
+        force_abort: float = 15.0,
+        contact_loss_s: float = 0.5,
+        task_cache_size: int = 8,
+    ):
+        super().__init__()
+        self.subject_ids = resolve_subjects(subjects)
+        self.obs_mode: ObsMode = parse_enum("obs_mode", obs_mode, ObsMode)
+        self.action_mode: ActionMode = parse_enum("action_mode", action_mode, ActionMode)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise UnknownNameError("render_mode", render_mode, self.metadata["render_modes"])
+        self.render_mode = render_mode
+        if not (force_abort > 0 and np.isfinite(force_abort)):
+            raise ValueError(f"force_abort={force_abort!r}; allowed: a positive force in N")
+        if not (contact_loss_s > 0 and np.isfinite(contact_loss_s)):
+            raise ValueError(f"contact_loss_s={contact_loss_s!r}; allowed: a positive duration in s")
+        self.force_abort = float(force_abort)
+        self.contact_loss_s = float(contact_loss_s)
+        self._tasks: TaskCache[Any] = TaskCache(task_cache_size)
+        self.task: Any = None
+        self.subject_id: int | None = None
+        self._no_contact_s = 0.0
+        self._clipped_total = 0
+        self.dt = 1.0 / CONTROL_HZ
+
+    # --- subclass hooks ----------------------------------------------------------------------------------
+    def _build_task(self, subject_id: int) -> Any:
+        raise NotImplementedError
+
+    def _reset_task(self, options: dict[str, Any]) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _step_task(self, action: NDArray[np.float64], book: RewardBook) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _observe(self) -> Any:
+        raise NotImplementedError
+
+    def _render_frame(self) -> NDArray[np.uint8]:
+        raise NotImplementedError
+
+    # --- gymnasium API -----------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if "subject" in options:
+            sid = int(options.pop("subject"))
+            if sid not in self.subject_ids:
+                raise ValueError(
+                    f"options['subject']={sid} is not one of this env's subjects; allowed: {self.subject_ids[:20]}"
+                    + (" …" if len(self.subject_ids) > 20 else ""))
+        else:
+            sid = int(self.subject_ids[int(self.np_random.integers(len(self.subject_ids)))])
+        task = self._tasks.get(sid)
+        if task is None:
+            task = self._build_task(sid)
+            self._tasks.put(sid, task)
+        self.task = task
+        self.subject_id = sid
+        self._no_contact_s = 0.0
+        self._clipped_total = 0
+        info = self._reset_task(options)
+        info["subject"] = sid
+        return self._observe(), info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        if self.task is None:
+            raise RuntimeError("step() called before reset()")
+        shape = self.action_space.shape
+        assert shape is not None
+        a, n_clipped = check_action(action, tuple(shape))
+        self._clipped_total += n_clipped
+        book = RewardBook()
+        info = self._step_task(a, book)
+        terminated = False
+        force = float(info.get("force", 0.0))
+        if force > self.force_abort:
+            terminated = True
+            info["termination"] = "force_abort"
+        if info.get("in_contact", True):
+            self._no_contact_s = 0.0
+        else:
+            self._no_contact_s += self.dt
+            if self._no_contact_s > self.contact_loss_s:
+                terminated = True
+                info.setdefault("termination", "contact_lost")
+        truncated = bool(info.pop("path_end", False))
+        info.update(book.info())
+        info["actions_clipped"] = n_clipped
+        info["actions_clipped_total"] = self._clipped_total
+        info["subject"] = self.subject_id
+        return self._observe(), book.total, terminated, truncated and not terminated, info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode != "rgb_array":
+            return None
+        if self.task is None:
+            raise RuntimeError("render() called before reset()")
+        return self._render_frame()

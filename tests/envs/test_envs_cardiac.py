@@ -1,0 +1,175 @@
+"""RusCardiac-v0 specifics: spaces and modes, the paper's laws as baselines, vector envs, video, long runs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import rus_gym  # noqa: F401  (registers the ids)
+from policies.baselines import BASELINES, make_baseline
+from rus_gym.anatomy import subject_ids
+from rus_gym.envs.cardiac import FEATURE_INDEX, FEATURE_NAMES
+from rus_gym.errors import UnknownNameError
+
+TEST = subject_ids("test")
+SUBJECT = [TEST[0]]
+
+
+def test_spaces_by_obs_mode():
+    for mode, check in (
+        ("image", lambda s: s.shape == (1, 128, 128) and s.dtype == np.uint8),
+        ("features", lambda s: s.shape == (len(FEATURE_NAMES),)),
+        ("dict", lambda s: set(s.spaces) == {"image", "features"}),
+    ):
+        env = gym.make("RusCardiac-v0", subjects=SUBJECT, obs_mode=mode)
+        assert check(env.observation_space), mode
+        obs, _ = env.reset(seed=0)
+        assert env.observation_space.contains(obs)
+        env.close()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"obs_mode": "pixels"}, "obs_mode='pixels' is not known"),
+        ({"action_mode": "residul"}, "did you mean 'residual'"),
+        ({"subjects": "tset"}, "did you mean 'test'"),
+        ({"subjects": [123456]}, "not a known subject"),
+        ({"paths": "some"}, "paths='some'"),
+        ({"scan_speed": -1.0}, "scan_speed"),
+        ({"w_force": float("nan")}, "w_force"),
+    ],
+)
+def test_bad_arguments_are_named(kwargs, match):
+    with pytest.raises((ValueError, UnknownNameError, TypeError), match=match):
+        gym.make("RusCardiac-v0", **kwargs)
+
+
+def test_reset_subject_option_and_split_guard():
+    env = gym.make("RusCardiac-v0", subjects=TEST[:2])
+    _, info = env.reset(seed=0, options={"subject": TEST[1]})
+    assert info["subject"] == TEST[1]
+    with pytest.raises(ValueError, match="not one of this env's subjects"):
+        env.reset(options={"subject": subject_ids("train")[0]})
+    env.close()
+
+
+def test_residual_zero_is_the_paper_law_and_absolute_replaces_it():
+    """A zero residual action applies the paper's law (ISC steers, admittance moves the depth); a zero
+    absolute action keeps the planned pose at the nominal depth."""
+    trace = {}
+    for mode in ("residual", "absolute"):
+        env = gym.make("RusCardiac-v0", subjects=SUBJECT, action_mode=mode, obs_mode="features")
+        env.reset(seed=1)
+        tilts, depths = [], []
+        for _ in range(120):
+            obs, _, term, trunc, info = env.step(np.zeros(3))
+            tilts.append(info["tilt_inplane"])
+            depths.append(info["depth_offset"])
+            if term or trunc:
+                break
+        trace[mode] = (np.array(tilts), np.array(depths))
+        env.close()
+    assert np.all(trace["absolute"][0] == 0.0) and np.all(trace["absolute"][1] == 0.0)
+    assert np.any(trace["residual"][0] != 0.0), "the ISC never steered"
+    assert np.any(np.abs(trace["residual"][1]) > 1e-4), "the admittance never moved the probe"
+
+
+def test_baselines_predict_like_sb3_single_and_batched():
+    env = gym.make("RusCardiac-v0", subjects=SUBJECT, obs_mode="dict")
+    obs, _ = env.reset(seed=0)
+    for name in BASELINES:
+        pol = make_baseline(name, env, seed=0)
+        a, state = pol.predict(obs, deterministic=True)
+        assert a.shape == (3,) and a.dtype == np.float32 and state is None
+        assert env.action_space.contains(a)
+        batch = {k: np.stack([v, v]) for k, v in obs.items()}
+        ab, _ = pol.predict(batch, episode_start=np.array([True, False]))
+        assert ab.shape == (2, 3)
+    iscadm, _ = make_baseline("isc_admittance", env).predict(obs)
+    assert np.all(iscadm == 0)  # residual mode: the paper's system is the zero residual
+    none, _ = make_baseline("none", env).predict(obs)
+    f = obs["features"]
+    np.testing.assert_allclose(none, [-f[FEATURE_INDEX["law_steer"]], 0.0, -f[FEATURE_INDEX["law_depth"]]],
+                               atol=1e-6)
+    with pytest.raises(UnknownNameError, match="did you mean 'admittance'"):
+        make_baseline("admitance", env)
+    env.close()
+    img_env = gym.make("RusCardiac-v0", subjects=SUBJECT, obs_mode="image")
+    with pytest.raises(ValueError, match="features"):
+        make_baseline("none", img_env)
+    img_env.close()
+
+
+def _mean_mu0(policy_name: str, subjects: list[int], steps: int = 150) -> float:
+    vals = []
+    for sid in subjects:
+        env = gym.make("RusCardiac-v0", subjects=[sid], obs_mode="features")
+        pol = make_baseline(policy_name, env)
+        obs, _ = env.reset(seed=0)
+        for _ in range(steps):
+            a, _ = pol.predict(obs)
+            obs, _, term, trunc, info = env.step(a)
+            vals.append(info["mu0"])
+            if term or trunc:
+                break
+        env.close()
+    return float(np.mean(vals))
+
+
+def test_isc_admittance_beats_the_visual_plan_alone_on_mu0():
+    """Tang Fig. 13: with ISC (and admittance) the mean grey value in Ω is higher than without."""
+    subjects = TEST[:3]
+    assert _mean_mu0("isc_admittance", subjects) > _mean_mu0("none", subjects)
+
+
+def test_async_vector_env_and_sb3_subproc():
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    # worker processes start fresh: the "module:id" form imports rus_gym (and so registers the ids) there
+    venv = gym.make_vec("rus_gym:RusCardiac-v0", num_envs=2, vectorization_mode="async", subjects=SUBJECT,
+                        obs_mode="features")
+    obs, _ = venv.reset(seed=0)
+    assert obs.shape == (2, len(FEATURE_NAMES))
+    obs, r, term, trunc, _ = venv.step(np.zeros((2, 3)))
+    assert r.shape == (2,) and np.all(np.isfinite(r))
+    venv.close()
+    sb = make_vec_env("rus_gym:RusCardiac-v0", n_envs=2, vec_env_cls=SubprocVecEnv,
+                      env_kwargs={"subjects": SUBJECT, "obs_mode": "image"})
+    o = sb.reset()
+    assert o.shape == (2, 1, 128, 128)
+    o, r, d, _ = sb.step(np.zeros((2, 3)))
+    assert np.all(np.isfinite(r))
+    sb.close()
+
+
+def test_rgb_array_render_and_record_video(tmp_path):
+    from gymnasium.wrappers import RecordVideo
+
+    env = gym.make("RusCardiac-v0", subjects=SUBJECT, render_mode="rgb_array")
+    env = RecordVideo(env, str(tmp_path), episode_trigger=lambda e: True, disable_logger=True)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 5
+    for _ in range(10):
+        env.step(np.zeros(3))
+    env.close()
+    assert list(tmp_path.glob("*.mp4")), "RecordVideo wrote no video"
+
+
+@pytest.mark.slow
+def test_ten_thousand_random_steps_over_twenty_subjects():
+    env = gym.make("RusCardiac-v0", subjects=TEST[:20], obs_mode="dict")
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    seen = set()
+    for _ in range(10_000):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1.2, 1.2, 3))
+        assert np.isfinite(r) and np.all(np.isfinite(obs["features"]))
+        seen.add(info["subject"])
+        if term or trunc:
+            env.reset()
+    env.close()
+    assert len(seen) >= 10
