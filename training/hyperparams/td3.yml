@@ -1,0 +1,45 @@
+# TD3 hyperparameters keyed by env id; the format is documented in training/config.py.
+# Floats are written 1.0e-3 (YAML 1.1 reads 1e-3 as a string).
+
+Pendulum-v1:            # rl-baselines3-zoo's tuned entry
+  n_timesteps: 20000
+  policy: MlpPolicy
+  gamma: 0.98
+  buffer_size: 200000
+  learning_starts: 10000
+  action_noise: {type: normal, std: 0.1}
+  gradient_steps: 1
+  train_freq: 1
+  learning_rate: 1.0e-3
+  policy_kwargs:
+    net_arch: [400, 300]
+
+RusCardiac-v0:
+  n_timesteps: 100000
+  n_envs: 2
+  policy: MlpPolicy
+  normalize: true       # image keys are never normalised (training/envs.py)
+  normalize_kwargs: {norm_obs: true, norm_reward: false}
+  buffer_size: 100000
+  learning_starts: 2000
+  batch_size: 256
+  learning_rate: 1.0e-3
+  gamma: 0.98
+  train_freq: 1
+  gradient_steps: 1
+  action_noise: {type: normal, std: 0.1}
+  policy_kwargs:
+    net_arch: [256, 256]
+  obs_modes:
+    dict:
+      policy: MultiInputPolicy
+      buffer_size: 10000   # 128² images: ≈ 330 MB (obs + next obs)
+      policy_kwargs:
+        features_extractor_class: UltrasoundExtractor
+        features_extractor_kwargs: {image_dim: 128, features_hidden: [64, 64]}
+    image:
+      policy: CnnPolicy
+      buffer_size: 10000   # 128² images: ≈ 330 MB (obs + next obs)
+      policy_kwargs:
+        features_extractor_class: UltrasoundExtractor
+        features_extractor_kwargs: {image_dim: 128}

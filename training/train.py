@@ -1,0 +1,439 @@
+"""Train an SB3 agent on a registered Gymnasium env: ``python -m training.train``.
+
+Example::
+
+    python -m training.train --algo ppo --env RusCardiac-v0 --env-kwargs obs_mode:dict \\
+        --timesteps 200000 --n-envs 2 --seed 0 --out runs/cardiac-ppo
+    python -m training.train --resume runs/cardiac-ppo          # after Ctrl-C / SIGTERM / a crash
+
+The run directory ``DIR`` holds
+
+- ``config.yaml`` — the exact configuration (:class:`training.config.TrainConfig`), the command, the
+  package versions, the git commit, and one line per resume;
+- ``status.json`` — timesteps reached, cumulative training time, whether finished or interrupted;
+- ``checkpoints/`` — periodic and on-signal checkpoints (model, replay buffer, VecNormalize stats);
+- ``best_model.zip`` (+ ``best_vecnormalize.pkl``) and ``eval/evaluations.npz`` — the periodic
+  evaluation on the ``val`` subjects;
+- ``final_model.zip`` (+ ``final_vecnormalize.pkl``) — the model at the end of training;
+- ``monitor/`` — per-episode training returns; ``tb/`` — TensorBoard logs.
+
+SIGINT and SIGTERM stop training at the next env step and save a checkpoint (exit status 130 / 143);
+``--resume DIR`` continues from the latest checkpoint with the same configuration and the remaining
+timesteps (``--timesteps`` may raise the total). A model file runs code when it is loaded: resume
+only runs you trust.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import platform
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import replace
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import yaml
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.vec_env import VecEnv
+
+from rus_gym.errors import RusGymError, check_choice
+
+from .callbacks import (
+    Checkpoint,
+    GracefulStop,
+    PeriodicCheckpoint,
+    ResumableEvalCallback,
+    SaveVecNormalize,
+    StopOnSignal,
+    TqdmProgress,
+    latest_checkpoint,
+    save_checkpoint,
+)
+from .config import ALGOS, HYPERPARAMS_DIR, TrainConfig, algo_class, load_hyperparams, parse_env_kwargs, thaw
+from .envs import check_env_id, check_env_kwargs, make_vec_env, obs_mode_of, split_env_kwargs, wrap_normalize
+
+__all__ = ["build_config", "finish", "learn", "main", "parse_args", "train"]
+
+_RESUMABLE_OVERRIDES = ("timesteps", "vec")
+_VERSION_PACKAGES = ("stable_baselines3", "torch", "gymnasium", "numpy", "mujoco", "rus_gym")
+_EXIT_ON_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line; run options default to ``None`` so that ``--resume`` can tell what was given."""
+    p = argparse.ArgumentParser(prog="python -m training.train", description=__doc__.split("\n\n")[0])
+    p.add_argument("--algo", help=f"one of {', '.join(ALGOS)}")
+    p.add_argument("--env", help="a registered Gymnasium env id, e.g. RusCardiac-v0")
+    p.add_argument(
+        "--env-kwargs", nargs="*", metavar="K:V", help="gymnasium.make kwargs, values parsed as YAML"
+    )
+    p.add_argument(
+        "--hyperparams", metavar="FILE", help="YAML keyed by env id (default training/hyperparams/ALGO.yml)"
+    )
+    p.add_argument("--timesteps", type=int, help="total env steps (default: the entry's n_timesteps)")
+    p.add_argument("--n-envs", type=int, help="parallel training envs (default: the entry's n_envs, else 1)")
+    p.add_argument("--seed", type=int, help="seed (default 0)")
+    p.add_argument("--out", metavar="DIR", help="run directory (must not hold a run yet)")
+    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
+    p.add_argument(
+        "--eval-freq", type=int, help="evaluate on val every N total steps, 0: never (default 10000)"
+    )
+    p.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 5)")
+    p.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        help="checkpoint every N total steps (default 10000; 0: only on a signal and at the end)",
+    )
+    p.add_argument(
+        "--vec", choices=("subproc", "dummy"), help="vectorisation (default subproc when n-envs > 1)"
+    )
+    p.add_argument(
+        "--torch-threads", type=int, default=1, help="torch CPU threads of the learner (default 1)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def build_config(args: argparse.Namespace) -> TrainConfig:
+    """A new run's :class:`TrainConfig` from the command line (validates algo, env id and hyperparameters)."""
+    for name in ("algo", "env", "out"):
+        if getattr(args, name) is None:
+            raise ValueError(f"--{name} is required (unless --resume DIR is given)")
+    algo = check_choice("algo", args.algo, ALGOS)
+    env_id = check_env_id(args.env)
+    env_kwargs = parse_env_kwargs(args.env_kwargs)
+    check_env_kwargs(env_id, env_kwargs)
+    hp_file = Path(args.hyperparams) if args.hyperparams else HYPERPARAMS_DIR / f"{algo}.yml"
+    # The YAML is keyed by the bare id ("RusCardiac-v0", also for "some.module:RusCardiac-v0").
+    hp = load_hyperparams(algo, env_id.rpartition(":")[2], obs_mode_of(env_id, env_kwargs), hp_file)
+    timesteps = args.timesteps if args.timesteps is not None else hp.n_timesteps
+    if timesteps is None:
+        raise ValueError(f"--timesteps is required: {hp_file} [{env_id}] sets no n_timesteps")
+    n_envs = args.n_envs if args.n_envs is not None else (hp.n_envs or 1)
+    return TrainConfig(
+        algo=algo,
+        env_id=env_id,
+        env_kwargs=env_kwargs,
+        hyperparams=hp,
+        hyperparams_file=str(hp_file),
+        timesteps=timesteps,
+        n_envs=n_envs,
+        seed=args.seed if args.seed is not None else 0,
+        out=str(Path(args.out).resolve()),
+        eval_freq=args.eval_freq if args.eval_freq is not None else 10_000,
+        eval_episodes=args.eval_episodes if args.eval_episodes is not None else 5,
+        checkpoint_freq=args.checkpoint_freq if args.checkpoint_freq is not None else 10_000,
+        vec=args.vec or "subproc",
+    )
+
+
+def resume_config(args: argparse.Namespace) -> TrainConfig:
+    """The configuration saved in ``--resume DIR``, with ``--timesteps`` / ``--vec`` applied if given."""
+    run_dir = Path(args.resume)
+    given = [
+        n
+        for n in (
+            "algo",
+            "env",
+            "env_kwargs",
+            "hyperparams",
+            "n_envs",
+            "seed",
+            "out",
+            "eval_freq",
+            "eval_episodes",
+            "checkpoint_freq",
+        )
+        if getattr(args, n) is not None
+    ]
+    if given:
+        raise ValueError(
+            f"--{given[0].replace('_', '-')} cannot be combined with --resume: {run_dir}/config.yaml "
+            "fixes it; "
+            f"allowed with --resume: {', '.join('--' + n for n in _RESUMABLE_OVERRIDES)}"
+        )
+    config = read_config(run_dir)
+    overrides = {n: getattr(args, n) for n in _RESUMABLE_OVERRIDES if getattr(args, n) is not None}
+    return replace(config, out=str(run_dir.resolve()), **overrides)
+
+
+def read_config(run_dir: str | Path) -> TrainConfig:
+    """The :class:`TrainConfig` of the run in ``run_dir`` (from its ``config.yaml``)."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"resume={str(run_dir)!r} holds no config.yaml; allowed: a run directory")
+    return TrainConfig.from_dict(yaml.safe_load(path.read_text())["config"])
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in _VERSION_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def git_commit() -> str | None:
+    """HEAD of the repository holding this file (``None`` outside a git checkout)."""
+    try:
+        res = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return res.stdout.strip() or None
+
+
+def _now() -> str:
+    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+
+
+def write_config(config: TrainConfig, argv: Sequence[str], resumed_from: Checkpoint | None) -> Path:
+    """Write (new run) or extend (resume: one more ``resumes`` item) ``DIR/config.yaml``."""
+    path = Path(config.out) / "config.yaml"
+    command = ["python", "-m", "training.train", *argv]
+    if resumed_from is None:
+        doc: dict[str, Any] = {
+            "config": config.to_dict(),
+            "command": command,
+            "versions": _versions(),
+            "git_commit": git_commit(),
+            "host": platform.node(),
+            "started": _now(),
+            "resumes": [],
+        }
+    else:
+        doc = yaml.safe_load(path.read_text())
+        doc["config"] = config.to_dict()
+        doc.setdefault("resumes", []).append(
+            {
+                "time": _now(),
+                "command": command,
+                "checkpoint": resumed_from.model.name,
+                "num_timesteps": resumed_from.steps,
+                "versions": _versions(),
+                "git_commit": git_commit(),
+            }
+        )
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _read_status(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "status.json"
+    return json.loads(path.read_text()) if path.is_file() else {"train_time_s": 0.0}
+
+
+def _write_status(run_dir: Path, **fields: Any) -> None:
+    status = {**_read_status(run_dir), **fields, "updated": _now()}
+    (run_dir / "status.json").write_text(json.dumps(status, indent=2))
+
+
+def build_envs(config: TrainConfig, checkpoint: Checkpoint | None) -> tuple[VecEnv, VecEnv | None]:
+    """Training envs (``subjects="train"`` where accepted) and the evaluation env (``subjects="val"``).
+
+    The evaluation env is made first, in this process: a constructor error then shows as itself rather
+    than as a dead SubprocVecEnv worker.
+    """
+    hp = config.hyperparams
+    env_kwargs = thaw(config.env_kwargs)
+    eval_env = None
+    if config.eval_freq > 0:
+        val_kwargs = split_env_kwargs(config.env_id, env_kwargs, "val")
+        eval_env = wrap_normalize(
+            make_vec_env(config.env_id, val_kwargs, 1, config.seed + 10_000, "dummy"), hp, training=False
+        )
+    try:
+        train_env = make_vec_env(
+            config.env_id,
+            split_env_kwargs(config.env_id, env_kwargs, "train"),
+            config.n_envs,
+            config.seed,
+            config.vec,
+            Path(config.out) / "monitor",
+            "train",
+            append_monitor=checkpoint is not None,
+        )
+    except BaseException:
+        if eval_env is not None:
+            eval_env.close()
+        raise
+    stats = checkpoint.vecnormalize if checkpoint else None
+    return wrap_normalize(train_env, hp, training=True, stats_file=stats), eval_env
+
+
+def build_model(config: TrainConfig, env: VecEnv, checkpoint: Checkpoint | None) -> BaseAlgorithm:
+    """A new SB3 model from the hyperparameters, or the checkpoint's model (with its replay buffer)."""
+    cls = algo_class(config.algo)
+    tb = str(Path(config.out) / "tb")
+    if checkpoint is not None:
+        model = cls.load(checkpoint.model, env=env, device="cpu", tensorboard_log=tb)
+        if checkpoint.replay_buffer is not None and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(checkpoint.replay_buffer)
+        return model
+    hp = config.hyperparams
+    action_dim = int(env.action_space.shape[0]) if env.action_space.shape else None
+    return cls(
+        hp.policy,
+        env,
+        policy_kwargs=hp.resolved_policy_kwargs(),
+        tensorboard_log=tb,
+        seed=config.seed,
+        verbose=0,
+        device="cpu",
+        **hp.resolved_algo_kwargs(action_dim),
+    )
+
+
+class _FirstFalseStops(CallbackList):
+    """A CallbackList that stops at the first callback returning ``False`` (so no evaluation or
+    checkpoint runs after a stop signal)."""
+
+    def _on_step(self) -> bool:
+        return all(cb.on_step() for cb in self.callbacks)
+
+
+def build_callbacks(
+    config: TrainConfig, model: BaseAlgorithm, eval_env: VecEnv | None, stop: GracefulStop, progress: bool
+) -> tuple[CallbackList, StopOnSignal]:
+    """Stop-on-signal, progress bar, periodic checkpoints and evaluation, aligned to ``model.num_timesteps``
+    (a resumed run keeps the same checkpoint and evaluation schedule)."""
+    out = Path(config.out)
+    stopper = StopOnSignal(stop)
+    callbacks: list[BaseCallback] = [stopper, TqdmProgress(config.timesteps, disable=not progress)]
+    if config.checkpoint_freq > 0:
+        callbacks.append(
+            PeriodicCheckpoint(max(config.checkpoint_freq // config.n_envs, 1), out / "checkpoints")
+        )
+    if eval_env is not None:
+        evaluator = ResumableEvalCallback(
+            eval_env,
+            n_eval_episodes=config.eval_episodes,
+            eval_freq=max(config.eval_freq // config.n_envs, 1),
+            log_path=str(out / "eval"),
+            best_model_save_path=str(out),
+            deterministic=True,
+            verbose=1,
+            callback_on_new_best=SaveVecNormalize(out / "best_vecnormalize.pkl"),
+            stop=stop,
+        )
+        evaluator.restore()
+        callbacks.append(evaluator)
+    calls_done = int(model.num_timesteps) // config.n_envs
+    for cb in callbacks:
+        cb.n_calls = calls_done
+    return _FirstFalseStops(callbacks), stopper
+
+
+def learn(model: BaseAlgorithm, config: TrainConfig, callbacks: CallbackList, resume: bool) -> float:
+    """``model.learn`` for the timesteps still missing to ``config.timesteps``; returns the wall time."""
+    remaining = config.timesteps - int(model.num_timesteps)
+    t0 = time.perf_counter()
+    if remaining > 0:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+            model.learn(
+                remaining,
+                callback=callbacks,
+                reset_num_timesteps=not resume,
+                tb_log_name=config.algo,
+                progress_bar=False,
+            )
+    return time.perf_counter() - t0
+
+
+def finish(model: BaseAlgorithm, config: TrainConfig, elapsed: float, signum: int | None) -> int:
+    """Save the checkpoint (and, when training completed, the final model) and ``status.json``;
+    returns the exit status."""
+    out = Path(config.out)
+    saved = save_checkpoint(model, out / "checkpoints")
+    fields: dict[str, Any] = {
+        "num_timesteps": saved.steps,
+        "target_timesteps": config.timesteps,
+        "train_time_s": float(_read_status(out)["train_time_s"]) + elapsed,
+    }
+    if signum is not None:
+        name = signal.Signals(signum).name
+        print(
+            f"{name}: saved checkpoint {saved.model} at {saved.steps} steps; continue with --resume {out}",
+            file=sys.stderr,
+        )
+        _write_status(out, **fields, finished=False, interrupted_by=name)
+        return _EXIT_ON_SIGNAL.get(signal.Signals(signum), 1)
+    model.save(out / "final_model.zip")
+    if (vecnorm := model.get_vec_normalize_env()) is not None:
+        vecnorm.save(str(out / "final_vecnormalize.pkl"))
+    _write_status(out, **fields, finished=True, interrupted_by=None)
+    print(f"trained {saved.steps} steps ({fields['train_time_s']:.0f} s in all): {out / 'final_model.zip'}")
+    return 0
+
+
+def train(
+    config: TrainConfig, argv: Sequence[str], resume: bool, stop: GracefulStop, progress: bool = True
+) -> int:
+    """Run (or continue) training for ``config``; returns the process exit status (0, or 130 / 143 after
+    SIGINT / SIGTERM, once the checkpoint is saved)."""
+    checkpoint = latest_checkpoint(Path(config.out) / "checkpoints") if resume else None
+    write_config(config, argv, checkpoint)
+    train_env, eval_env = build_envs(config, checkpoint)
+    try:
+        model = build_model(config, train_env, checkpoint)
+        callbacks, stopper = build_callbacks(config, model, eval_env, stop, progress)
+        elapsed = learn(model, config, callbacks, resume) if not stop.requested else 0.0
+        if stop.requested and stopper.started:
+            model.num_timesteps = stopper.learned_timesteps  # drop a cut-short on-policy rollout
+        return finish(model, config, elapsed, stop.signum)
+    finally:
+        train_env.close()
+        if eval_env is not None:
+            eval_env.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m training.train``; returns the exit status. Errors propagate."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parse_args(argv)
+    with GracefulStop() as stop:
+        if args.resume is not None:
+            config = resume_config(args)
+        else:
+            config = build_config(args)
+            out = Path(config.out)
+            if (out / "config.yaml").exists():
+                raise FileExistsError(
+                    f"out={str(out)!r} already holds a run; allowed: a new DIR, or --resume {out}"
+                )
+            out.mkdir(parents=True, exist_ok=True)
+        import torch
+
+        torch.set_num_threads(max(args.torch_threads, 1))
+        return train(config, argv, resume=args.resume is not None, stop=stop, progress=not args.no_progress)
+
+
+def cli() -> int:
+    """``main()`` with configuration errors printed as one line (exit status 2) instead of a traceback."""
+    try:
+        return main()
+    except (RusGymError, ValueError, FileNotFoundError, FileExistsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(cli())
