@@ -121,7 +121,8 @@ def plan_on_scene(scene: Scene, rng: np.random.Generator, *, n_views: int = 3, v
         _, world = cam.point_cloud(depth, rgb, T, stride=stride)
         views.append(np.asarray(world.points))
         poses.append(T)
-    plan = plan_cardiac(views, adj.keypoints, params)
+    # Tang 3.2 scans eight paths over the ROI; d − c of the 20 mm probe alone would give 5–6 here
+    plan = plan_cardiac(views, adj.keypoints, params if params is not None else PlanParams(n_paths=8))
     return SimulatedPlan(plan=plan, adjustment=adj, T_world_views=poses, n_points=[len(v) for v in views])
 
 

@@ -158,9 +158,9 @@ def _pymust_cyst(rng: np.random.Generator) -> tuple[float, dict[str, float], int
 
     param = pymust.getparam("L11-5v")
     param.fs = 4 * param.fc
-    # Small phantom (7 mm square around the cyst, ~40 scatterers/mm², several per resolution cell) so that
-    # one plane-wave frame takes tens of seconds rather than minutes.
-    n = 2000
+    # Small phantom (a 7 mm square around the cyst, ~100 scatterers/mm², many per resolution cell) so that
+    # one plane-wave frame takes about ten seconds rather than the minute of a 20,000-scatterer frame.
+    n = PYMUST_SCATTERERS
     xs = rng.uniform(-HALF_BOX, HALF_BOX, n)
     zs = rng.uniform(CYST_DEPTH - HALF_BOX, CYST_DEPTH + HALF_BOX, n)
     rc = rng.standard_normal(n)
@@ -184,9 +184,13 @@ def _pymust_cyst(rng: np.random.Generator) -> tuple[float, dict[str, float], int
     return dt, _speckle_and_cnr(img, env, xi, zi), n
 
 
-@register("ultrasound.vs_pymust_ratio", unit="x")
+PYMUST_SCATTERERS = 5000
+
+
+@register("ultrasound.vs_pymust_ratio", unit="1/s")
 def vs_pymust_ratio() -> Result:
-    """Speed ratio to pymust.simus on a small 2-D cyst phantom, with both images' CNR and speckle stats."""
+    """Our frames/s on a small 2-D cyst phantom, pymust.simus's as the reference (ratio = speed-up), with both
+    images' CNR and speckle statistics."""
     _limit_threads()
     ours_dt, ours = _ours_cyst()
     extra: dict[str, float | str] = {
@@ -197,8 +201,8 @@ def vs_pymust_ratio() -> Result:
     try:
         ref_dt, ref, n = _pymust_cyst(np.random.default_rng(0))
     except ImportError:
-        extra["pymust"] = "not installed (pip install pymust)"
-        return Result(float("nan"), extra=extra)
+        extra["pymust"] = "not installed (pip install pymust, or make bench): no reference, no ratio"
+        return Result(1.0 / ours_dt, extra=extra)
     extra.update(
         {
             "pymust_s_per_frame": ref_dt,
@@ -209,8 +213,8 @@ def vs_pymust_ratio() -> Result:
             "pymust_s_per_frame_20k_scatterers_linear_extrapolation": ref_dt * 20000 / n,
         }
     )
-    # Value and reference are both in frames per second so that ratio = value / reference = speed-up.
-    return Result(ref_dt / ours_dt, reference=Reference("pymust.simus (speed-up = 1)", 1.0, "x"), extra=extra)
+    # Value and reference are both frames per second on the same phantom: ratio = value / reference = speed-up.
+    return Result(1.0 / ours_dt, reference=Reference("pymust.simus", 1.0 / ref_dt, "1/s"), extra=extra)
 
 
 _RSS_SCRIPT = """
