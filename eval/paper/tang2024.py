@@ -21,13 +21,29 @@ the angular noise is the same) to keep 20 × ~4 ray casts affordable; the path-f
 (looking at the same centre), three full-resolution clouds go through :func:`rus_gym.pipeline.plan_cardiac`
 with θ = 0 and 8 paths of 0.8 mm slices; per slice the MSE, RMSE and maximum distance of the slice points
 to their nearest curve points (paper: MSE ≤ 0.28, RMSE ≤ 0.46, MA ≤ 1.19 mm; we report the MSE in mm², the
-paper writes mm). The ISC on/off comparison of 3.3 (Fig. 13) needs the full environment and is reported by
-the environment's evaluation, not here.
+paper writes mm).
+
+**ISC enabled versus disabled (3.3, Fig. 13).** ``RusCardiac-v0`` (``obs_mode="features"``, all eight planned
+paths of the subject in boustrophedon order, one episode to truncation) is scanned twice from the same
+``env.reset(seed=isc_seed)``: with the paper's system (:func:`policies.baselines.make_baseline`
+``"isc_admittance"``: admittance force control and image steering control) and with the ISC mode disabled
+(``"admittance"``: force control kept, steering off). Per step the env's ``info`` gives the desired steering
+angle Φ of Eq. 15 computed on the current frame (with the env's gain K = 0.5; the dead band and the μ0 gate
+as the env applies them), the mean grey value μ0 of Ω (Eq. 14) and the path progress. The scan speed is
+the same in both modes, so step k of both runs is the same planned path point; the runs are compared on
+their common steps. Reported, with minus without: the mean μ0 (paper: higher with ISC), the mean |Φ| (paper:
+closer to 0° with ISC) and the mean |ΔΦ| between consecutive frames (paper: smoother with ISC); and at the
+path point of the largest |Φ_without − Φ_with| (our "green marker") that difference and the μ0 difference
+there (paper 39.5° and 0.041). A Fig. 13-style plot (Φ and μ0 against progress, path boundaries marked) is
+written beside ``results.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
+import os
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,17 +53,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eval.paper._common import Row, write_results
-from rus_gym.errors import DegenerateInputError
+from rus_gym.errors import DegenerateInputError, RusGymError, check_choice
 from rus_gym.geometry import apply, pose6_from_transform, rotz
 from rus_gym.pipeline import CameraAdjustResult, PlanParams, adjust_camera, deproject_keypoints, plan_cardiac
 
 __all__ = [
+    "EXPERIMENTS",
+    "ISC_FIGURE",
     "PAPER_CAMERA_POSE_STD",
     "PAPER_FIT",
+    "PAPER_ISC",
     "PAPER_KEYPOINT_DEVIATION_MM",
+    "IscTrace",
     "add_arguments",
     "camera_rows",
     "fit_rows",
+    "isc_figure_png",
+    "isc_marker",
+    "isc_rollout",
+    "isc_rows",
     "run",
 ]
 
@@ -57,6 +81,14 @@ PAPER_CAMERA_POSE_STD = {"x": 1.13, "y": 1.12, "z": 0.72, "rx": 0.38, "ry": 0.41
 """Tang 3.1: ± of the adjusted camera pose (mm, deg)."""
 PAPER_FIT = {"mse": 0.28, "rmse": 0.46, "max": 1.19}
 """Tang 3.2: upper bounds over the 8 slices (mm; MSE printed in mm)."""
+
+PAPER_ISC = {"mu0_at_marker": 0.041, "steering_angle_difference_deg": 39.5}
+"""Tang 3.3 at the green marker of Fig. 13: μ0 difference (with − without ISC) and desired steering-angle
+difference."""
+EXPERIMENTS = ("camera", "isc")
+"""``camera``: 3.1 and 3.2 (path fitting uses the first adjusted camera pose); ``isc``: 3.3."""
+ISC_FIGURE = "fig13_isc.png"
+"""File name of the Fig. 13-style plot, beside ``results.json``."""
 
 KEYPOINT_IDS = (5, 6, 11, 12)
 """COCO-17 indices of A (left shoulder), B (right shoulder), C (left hip), D (right hip)."""
@@ -73,6 +105,19 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         type=float,
         default=3.0,
         help="detector pixel noise at full resolution (rus_gym.world default 3 px)",
+    )
+    g.add_argument(
+        "--experiments",
+        type=_experiments_arg,
+        default=list(EXPERIMENTS),
+        help=f"comma-separated subset of {', '.join(EXPERIMENTS)} (default: all)",
+    )
+    g.add_argument("--isc-seed", type=int, default=0, help="env.reset seed of both ISC scans (Fig. 13)")
+    g.add_argument(
+        "--isc-paths", default="all", choices=("all", "one"), help="planned paths per ISC scan (paper: all 8)"
+    )
+    g.add_argument(
+        "--isc-max-steps", type=int, default=None, help="cap on the steps of each ISC scan (default: to the end)"
     )
 
 
@@ -149,6 +194,163 @@ def fit_rows(
             "mm",
         ),
     ]
+
+
+@dataclass(frozen=True)
+class IscTrace:
+    """One scan of ``RusCardiac-v0`` under a baseline law: the env's ``info`` per step (after each step)."""
+
+    policy: str
+    progress: NDArray[np.float64]
+    """Path progress in [0, 1] over all scanned paths."""
+    steering_angle: NDArray[np.float64]
+    """Desired steering angle Φ of Eq. 15 on the current frame (rad)."""
+    mu0: NDArray[np.float64]
+    """Mean grey value μ0 of Ω (Eq. 14, [0, 1])."""
+    path_index: NDArray[np.int64]
+    force: NDArray[np.float64]
+    terminated: bool
+    """The env ended the scan (force abort or contact loss) rather than at the end of the paths."""
+
+    def __len__(self) -> int:
+        return len(self.progress)
+
+
+def isc_rollout(
+    subject: int, policy: str, seed: int, paths: str = "all", max_steps: int | None = None
+) -> IscTrace:
+    """Scan ``subject`` with the baseline ``policy`` from ``env.reset(seed=seed)`` to the episode's end."""
+    import gymnasium
+
+    import rus_gym  # noqa: F401  (registers RusCardiac-v0)
+    from policies.baselines import make_baseline
+
+    env = gymnasium.make("RusCardiac-v0", subjects=[int(subject)], paths=paths, obs_mode="features")
+    try:
+        law = make_baseline(policy, env)
+        obs, _ = env.reset(seed=int(seed))
+        rec: dict[str, list[float]] = {k: [] for k in ("progress", "steering_angle", "mu0", "path_index", "force")}
+        terminated = False
+        while max_steps is None or len(rec["progress"]) < max_steps:
+            action, _ = law.predict(obs)
+            obs, _, terminated, truncated, info = env.step(action)
+            for k, v in rec.items():
+                v.append(float(info[k]))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    return IscTrace(
+        policy=policy,
+        progress=np.asarray(rec["progress"], dtype=np.float64),
+        steering_angle=np.asarray(rec["steering_angle"], dtype=np.float64),
+        mu0=np.asarray(rec["mu0"], dtype=np.float64),
+        path_index=np.asarray(rec["path_index"], dtype=np.int64),
+        force=np.asarray(rec["force"], dtype=np.float64),
+        terminated=bool(terminated),
+    )
+
+
+def _common(with_isc: IscTrace, without_isc: IscTrace) -> int:
+    n = min(len(with_isc), len(without_isc))
+    if n < 2:
+        raise DegenerateInputError(f"the ISC scans share {n} steps; at least 2 are needed")
+    if not np.allclose(with_isc.progress[:n], without_isc.progress[:n], atol=1e-9):
+        raise DegenerateInputError("the two ISC scans did not follow the same path points step by step")
+    return n
+
+
+def isc_marker(with_isc: IscTrace, without_isc: IscTrace) -> int:
+    """Step of the largest |Φ_without − Φ_with| over the common steps (our counterpart of the green marker)."""
+    n = _common(with_isc, without_isc)
+    return int(np.argmax(np.abs(without_isc.steering_angle[:n] - with_isc.steering_angle[:n])))
+
+
+def isc_rows(with_isc: IscTrace, without_isc: IscTrace) -> list[Row]:
+    """Rows of 3.3 (Fig. 13) from the two scans, compared step by step on their common steps."""
+    n = _common(with_isc, without_isc)
+    k = isc_marker(with_isc, without_isc)
+    phi_on, phi_off = np.rad2deg(with_isc.steering_angle[:n]), np.rad2deg(without_isc.steering_angle[:n])
+    mu_on, mu_off = with_isc.mu0[:n], without_isc.mu0[:n]
+    n_paths = len(np.unique(with_isc.path_index[:n]))
+    tag = f"ISC on vs off ({n_paths} path{'s' if n_paths != 1 else ''}, {n} frames)"
+    return [
+        Row(f"{tag}: mean μ0, with − without ISC", float(mu_on.mean() - mu_off.mean()), 0.0, ">=", "grey [0, 1]"),
+        Row(
+            f"{tag}: μ0 with − without ISC at the largest steering-angle difference (green marker)",
+            float(mu_on[k] - mu_off[k]),
+            PAPER_ISC["mu0_at_marker"],
+            "~",
+            "grey [0, 1]",
+        ),
+        Row(f"{tag}: mean abs(Φ), with − without ISC", float(np.abs(phi_on).mean() - np.abs(phi_off).mean()), 0.0,
+            "<=", "deg"),
+        Row(
+            f"{tag}: largest abs(Φ_without − Φ_with) at one path point (green marker)",
+            float(abs(phi_off[k] - phi_on[k])),
+            PAPER_ISC["steering_angle_difference_deg"],
+            "~",
+            "deg",
+        ),
+        Row(
+            f"{tag}: mean abs(ΔΦ) between consecutive frames, with − without ISC",
+            float(np.abs(np.diff(phi_on)).mean() - np.abs(np.diff(phi_off)).mean()),
+            0.0,
+            "<=",
+            "deg",
+        ),
+    ]
+
+
+def isc_figure_png(with_isc: IscTrace, without_isc: IscTrace) -> bytes:
+    """Fig. 13 of the paper from the two scans: (A) Φ in degrees, (B) μ0, against progress; path boundaries
+    dotted, the largest steering-angle difference as a green line."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # before pyplot: rendered headless
+    import matplotlib.pyplot as plt
+
+    n = _common(with_isc, without_isc)
+    k = isc_marker(with_isc, without_isc)
+    x = with_isc.progress[:n]
+    bounds = x[1:][np.diff(with_isc.path_index[:n]) != 0]
+    fig, (ax_phi, ax_mu) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    try:
+        for tr, label, style in ((without_isc, "ISC disabled", "C1"), (with_isc, "ISC enabled", "C0")):
+            ax_phi.plot(x, np.rad2deg(tr.steering_angle[:n]), style, lw=0.8, label=label)
+            ax_mu.plot(x, tr.mu0[:n], style, lw=0.8, label=label)
+        for ax in (ax_phi, ax_mu):
+            for b in bounds:
+                ax.axvline(b, color="0.6", ls=":", lw=0.8)
+            ax.axvline(x[k], color="green", lw=1.2)
+            ax.grid(alpha=0.3)
+        ax_phi.axhline(0.0, color="0.3", lw=0.6)
+        ax_phi.set_ylabel("desired steering angle Φ (deg)")
+        ax_phi.set_title("(A) desired steering angle", loc="left", fontsize=10)
+        ax_mu.set_ylabel("mean grey value μ0")
+        ax_mu.set_title("(B) mean grey value of Ω", loc="left", fontsize=10)
+        ax_mu.set_xlabel("path progress (dotted: path boundaries; green: largest Φ difference)")
+        ax_phi.legend(loc="upper right", fontsize=8)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110)
+    finally:
+        plt.close(fig)
+    return buf.getvalue()
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Binary sibling of :func:`eval.paper._common.write_atomic`: temporary file, then an atomic rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 @dataclass
@@ -260,10 +462,19 @@ def _path_views(
     return views
 
 
-def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
-    """Run both experiments and write ``results.json`` / ``results.md`` into ``out_dir``."""
-    t0 = time.perf_counter()
-    rig, subject = _build_rig(args)
+@dataclass
+class _Part:
+    """One experiment's contribution to the results: rows, set-up, diagnostics and a note for the markdown."""
+
+    rows: list[Row]
+    setup: dict[str, Any]
+    diagnostics: dict[str, Any]
+    notes: str
+
+
+def _camera_experiment(args: argparse.Namespace) -> _Part:
+    """3.1 (camera adjustment from ``trials`` random poses) and 3.2 (path fitting from the first result)."""
+    rig, _ = _build_rig(args)
     kp_true = rig.keypoints_world[list(KEYPOINT_IDS)]
     centre = kp_true.mean(axis=0)
     exp_rng = np.random.default_rng([int(args.seed), 2])
@@ -292,34 +503,123 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     widths = np.array([p.slice_width for p in plan.paths])
 
     kp_err = np.linalg.norm(final_kp - kp_true, axis=2).mean(axis=0) * 1e3
-    extra = {
-        "setup": {
-            "subject": int(args.subject),
-            "trials": int(args.trials),
-            "seed": int(args.seed),
-            "camera_preset": args.camera_preset,
-            "keypoint_noise_px": float(args.keypoint_noise_px),
-            "camera_distance_m": 0.67,
-            "threshold_m": 0.01,
-            "max_iterations": 5,
-        },
-        "diagnostics": {
-            "converged_fraction": float(np.mean([r.converged for r in results])),
-            "rejected_initial_poses": rejected,
-            "mean_iterations": float(np.mean([r.iterations for r in results])),
-            "mean_keypoint_error_to_truth_mm": kp_err.tolist(),
-            "slice_points": [int(p.slice_points.shape[0]) for p in plan.paths],
-            "slice_width_mm": (widths * 1e3).tolist(),
-            "slice_rmse_mm": (rmse * 1e3).tolist(),
-            "views_points": [int(v.shape[0]) for v in views],
-            "wall_time_s": time.perf_counter() - t0,
-        },
+    setup = {
+        "trials": int(args.trials),
+        "seed": int(args.seed),
+        "camera_preset": args.camera_preset,
+        "keypoint_noise_px": float(args.keypoint_noise_px),
+        "camera_distance_m": 0.67,
+        "threshold_m": 0.01,
+        "max_iterations": 5,
+    }
+    diagnostics = {
+        "converged_fraction": float(np.mean([r.converged for r in results])),
+        "rejected_initial_poses": rejected,
+        "mean_iterations": float(np.mean([r.iterations for r in results])),
+        "mean_keypoint_error_to_truth_mm": kp_err.tolist(),
+        "slice_points": [int(p.slice_points.shape[0]) for p in plan.paths],
+        "slice_width_mm": (widths * 1e3).tolist(),
+        "slice_rmse_mm": (rmse * 1e3).tolist(),
+        "views_points": [int(v.shape[0]) for v in views],
     }
     notes = (
-        f"Virtual subject {int(args.subject)} (test split), `{args.camera_preset}` RGB-D preset, keypoint "
-        f"detector noise {float(args.keypoint_noise_px):g} px; {int(args.trials)} random initial camera "
-        "poses; camera threshold 10 mm, 5 iterations, 670 mm (Tang 3.1). Path fitting: 8 slices of 0.8 mm "
-        "from three views (Tang 3.2); the MSE is in mm² (the paper prints mm). Generated by "
-        "`python -m eval.paper tang2024 --out DIR`."
+        f"Camera adjustment: `{args.camera_preset}` RGB-D preset, keypoint detector noise "
+        f"{float(args.keypoint_noise_px):g} px; {int(args.trials)} random initial camera poses; camera "
+        "threshold 10 mm, 5 iterations, 670 mm (Tang 3.1). Path fitting: 8 slices of 0.8 mm from three views "
+        "(Tang 3.2); the MSE is in mm² (the paper prints mm)."
     )
-    return write_results(out_dir, "tang2024", rows, notes, extra)
+    return _Part(rows, setup, diagnostics, notes)
+
+
+def _trace_summary(tr: IscTrace) -> dict[str, Any]:
+    phi = np.rad2deg(tr.steering_angle)
+    return {
+        "steps": len(tr),
+        "terminated": tr.terminated,
+        "final_progress": float(tr.progress[-1]) if len(tr) else 0.0,
+        "mean_mu0": float(tr.mu0.mean()),
+        "mean_abs_steering_angle_deg": float(np.abs(phi).mean()),
+        "mean_abs_steering_step_deg": float(np.abs(np.diff(phi)).mean()) if len(tr) > 1 else 0.0,
+        "std_steering_angle_deg": float(np.std(phi)),
+        "max_abs_steering_angle_deg": float(np.abs(phi).max()) if len(tr) else 0.0,
+        "mean_force_n": float(tr.force.mean()),
+    }
+
+
+def _isc_experiment(out_dir: Path, args: argparse.Namespace) -> _Part:
+    """3.3 (Fig. 13): the two scans, their rows and the plot (written into ``out_dir``)."""
+    scans = {
+        name: isc_rollout(int(args.subject), name, int(args.isc_seed), args.isc_paths, args.isc_max_steps)
+        for name in ("isc_admittance", "admittance")
+    }
+    on, off = scans["isc_admittance"], scans["admittance"]
+    rows = isc_rows(on, off)
+    _write_bytes_atomic(out_dir / ISC_FIGURE, isc_figure_png(on, off))
+    k = isc_marker(on, off)
+    setup = {
+        "isc_seed": int(args.isc_seed),
+        "isc_paths": args.isc_paths,
+        "isc_max_steps": args.isc_max_steps,
+        "isc_env": "RusCardiac-v0",
+        "isc_policies": {"enabled": "isc_admittance", "disabled": "admittance"},
+    }
+    diagnostics = {
+        "isc": {
+            "enabled": _trace_summary(on),
+            "disabled": _trace_summary(off),
+            "common_steps": min(len(on), len(off)),
+            "marker_step": k,
+            "marker_progress": float(on.progress[k]),
+            "figure": ISC_FIGURE,
+        }
+    }
+    paths_text = "all planned paths" if args.isc_paths == "all" else "one planned path"
+    cut = " (the scans ended at different steps; compared on their common steps)" if len(on) != len(off) else ""
+    notes = (
+        f"ISC enabled versus disabled (Tang 3.3, Fig. 13): `RusCardiac-v0`, {paths_text}, "
+        f"reset seed {int(args.isc_seed)}, baselines `isc_admittance` (enabled) and `admittance` (disabled); Φ is "
+        f"Eq. 15 with the env's gain K = 0.5 (the paper states no K), μ0 the mean grey of Ω{cut}. "
+        f"Green marker: the step of the largest steering-angle difference.\n\n![Fig. 13: Φ and μ0, ISC on and off]"
+        f"({ISC_FIGURE})"
+    )
+    return _Part(rows, setup, diagnostics, notes)
+
+
+def _experiments(spec: str | list[str]) -> list[str]:
+    names = [n.strip() for n in (spec.split(",") if isinstance(spec, str) else spec) if n.strip()]
+    if not names:
+        raise ValueError(f"experiments={spec!r}; allowed: a comma-separated subset of {', '.join(EXPERIMENTS)}")
+    for n in names:
+        check_choice("experiment", n, EXPERIMENTS)
+    return [n for n in EXPERIMENTS if n in names]
+
+
+def _experiments_arg(spec: str) -> list[str]:
+    try:
+        return _experiments(spec)
+    except (RusGymError, ValueError) as e:
+        raise argparse.ArgumentTypeError(str(e)) from e
+
+
+def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
+    """Run the chosen experiments and write ``results.json`` / ``results.md`` (and the plot) into ``out_dir``."""
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    names = _experiments(getattr(args, "experiments", list(EXPERIMENTS)))
+    parts: list[_Part] = []
+    if "camera" in names:
+        parts.append(_camera_experiment(args))
+    if "isc" in names:
+        parts.append(_isc_experiment(out, args))
+    rows = [r for p in parts for r in p.rows]
+    setup: dict[str, Any] = {"subject": int(args.subject), "experiments": names}
+    diagnostics: dict[str, Any] = {}
+    for p in parts:
+        setup.update(p.setup)
+        diagnostics.update(p.diagnostics)
+    diagnostics["wall_time_s"] = time.perf_counter() - t0
+    notes = "\n\n".join(
+        [f"Virtual subject {int(args.subject)} (test split).", *(p.notes for p in parts),
+         "Generated by `python -m eval.paper tang2024 --out DIR`."]
+    )
+    return write_results(out, "tang2024", rows, notes, {"setup": setup, "diagnostics": diagnostics})

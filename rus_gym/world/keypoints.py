@@ -17,31 +17,14 @@ from typing import Final, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rus_gym.anatomy.model import COCO_KEYPOINTS
 from rus_gym.errors import check_range
 from rus_gym.geometry import as_transform, invert
 from rus_gym.world.camera import CameraIntrinsics
 
 __all__ = ["COCO17", "VISIBILITY", "KeypointDetector", "KeypointSource"]
 
-COCO17: Final = (
-    "nose",
-    "left_eye",
-    "right_eye",
-    "left_ear",
-    "right_ear",
-    "left_shoulder",
-    "right_shoulder",
-    "left_elbow",
-    "right_elbow",
-    "left_wrist",
-    "right_wrist",
-    "left_hip",
-    "right_hip",
-    "left_knee",
-    "right_knee",
-    "left_ankle",
-    "right_ankle",
-)
+COCO17: Final = COCO_KEYPOINTS
 """COCO-17 keypoint names in order."""
 
 VISIBILITY: Final = {"out_of_view": 0, "occluded": 1, "visible": 2}

@@ -6,11 +6,17 @@ import pytest
 from eval.paper.__main__ import main
 from eval.paper._common import Row, markdown_table, write_results
 from eval.paper.tang2024 import (
+    ISC_FIGURE,
+    PAPER_ISC,
     PAPER_KEYPOINT_DEVIATION_MM,
+    IscTrace,
     camera_rows,
     fit_rows,
+    isc_figure_png,
+    isc_marker,
+    isc_rows,
 )
-from rus_gym.errors import UnknownNameError
+from rus_gym.errors import DegenerateInputError, UnknownNameError
 from rus_gym.geometry import rotation_about, transform
 
 
@@ -78,8 +84,110 @@ def test_main_rejects_unknown_paper(tmp_path, capsys):
 @pytest.mark.slow
 def test_tang2024_end_to_end(tmp_path):
     """The real experiment on a virtual subject with 2 trials (~30 s): rows present, finite, contract kept."""
-    assert main(["tang2024", "--out", str(tmp_path), "--trials", "2"]) == 0
+    assert main(["tang2024", "--out", str(tmp_path), "--trials", "2", "--experiments", "camera"]) == 0
     doc = json.loads((tmp_path / "results.json").read_text())
     assert doc["paper"] == "tang2024" and len(doc["rows"]) == 13
     assert all(r["ours"] is not None and r["ours"] >= 0 for r in doc["rows"])
     assert doc["diagnostics"]["converged_fraction"] == 1.0
+
+
+def _trace(policy, phi_deg, mu0, path_index=None, terminated=False):
+    n = len(phi_deg)
+    return IscTrace(
+        policy=policy,
+        progress=np.linspace(0.0, 1.0, n),
+        steering_angle=np.deg2rad(np.asarray(phi_deg, dtype=float)),
+        mu0=np.asarray(mu0, dtype=float),
+        path_index=np.asarray(path_index if path_index is not None else [0] * n),
+        force=np.full(n, 5.0),
+        terminated=terminated,
+    )
+
+
+def test_isc_rows_from_known_traces():
+    on = _trace("isc_admittance", [0.0, 1.0, 0.0, 1.0, 0.0], [0.30, 0.30, 0.30, 0.30, 0.30], [0, 0, 1, 1, 1])
+    off = _trace("admittance", [0.0, 4.0, 8.0, -2.0, 0.0], [0.30, 0.28, 0.25, 0.29, 0.30], [0, 0, 1, 1, 1])
+    assert isc_marker(on, off) == 2
+    rows = isc_rows(on, off)
+    assert len(rows) == 5 and all("2 paths, 5 frames" in r.metric for r in rows)
+    assert all("|" not in r.metric for r in rows)  # a pipe would split the markdown table's cell
+    mean_mu, mu_mark, mean_phi, dphi_mark, smooth = rows
+    assert mean_mu.ours == pytest.approx(0.016) and mean_mu.holds and mean_mu.relation == ">="
+    assert mu_mark.ours == pytest.approx(0.05) and mu_mark.paper == PAPER_ISC["mu0_at_marker"] and mu_mark.holds
+    assert mean_phi.ours == pytest.approx(0.4 - 2.8) and mean_phi.holds and mean_phi.unit == "deg"
+    assert dphi_mark.ours == pytest.approx(8.0) and dphi_mark.paper == 39.5 and not dphi_mark.holds
+    assert smooth.ours == pytest.approx(1.0 - 5.0) and smooth.holds
+
+
+def test_isc_rows_compare_common_steps_only():
+    on = _trace("isc_admittance", [0.0, 1.0, 2.0], [0.3, 0.3, 0.3])
+    off = _trace("admittance", [0.0, 1.0, 2.0, 30.0], [0.3, 0.3, 0.3, 0.0], terminated=False)
+    off = IscTrace(**{**off.__dict__, "progress": np.array([0.0, 0.5, 1.0, 1.0])})
+    rows = isc_rows(on, off)
+    assert rows[3].ours == 0.0 and "3 frames" in rows[0].metric
+    shifted = IscTrace(**{**off.__dict__, "progress": off.progress + 0.1})
+    with pytest.raises(DegenerateInputError):
+        isc_rows(on, shifted)
+    with pytest.raises(DegenerateInputError):
+        isc_rows(_trace("isc_admittance", [0.0], [0.3]), off)
+
+
+def test_isc_figure_is_png():
+    on = _trace("isc_admittance", [0.0, 1.0, 0.0, 1.0], [0.3] * 4, [0, 0, 1, 1])
+    off = _trace("admittance", [0.0, 4.0, 8.0, -2.0], [0.2] * 4, [0, 0, 1, 1])
+    assert isc_figure_png(on, off)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _md_cells(md):
+    rows = {}
+    for line in md.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and len(cells) == 6 and cells[0] != "metric":
+            rows[cells[0]] = cells
+    return rows
+
+
+def test_tang2024_isc_short_scan(tmp_path):
+    """The real ISC on/off experiment on one path, 150 steps: rows' schema, markdown = json, plot linked."""
+    out = tmp_path / "out"
+    argv = ["tang2024", "--out", str(out), "--experiments", "isc", "--isc-paths", "one", "--isc-max-steps", "150"]
+    assert main(argv) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["paper"] == "tang2024" and isinstance(doc["commit"], str)
+    assert len(doc["rows"]) == 5
+    for r in doc["rows"]:
+        assert set(r) == {"metric", "ours", "paper", "relation", "unit", "holds"}
+        assert r["relation"] in ("<=", ">=", "~") and isinstance(r["holds"], bool)
+        assert isinstance(r["ours"], float) and np.isfinite(r["ours"]) and isinstance(r["paper"], float)
+    assert doc["rows"][3]["ours"] >= 0.0
+    md = (out / "results.md").read_text()
+    cells = _md_cells(md)
+    assert len(cells) == 5
+    for r in doc["rows"]:
+        c = cells[r["metric"]]
+        assert c[1] == f"{r['ours']:.3g}" and c[2] == r["relation"] and c[3] == f"{r['paper']:.3g}"
+        assert c[4] == r["unit"] and c[5] == ("yes" if r["holds"] else "no")
+    assert f"]({ISC_FIGURE})" in md
+    assert (out / ISC_FIGURE).read_bytes()[:4] == b"\x89PNG"
+    assert not list(out.glob(".*.tmp"))
+    isc = doc["diagnostics"]["isc"]
+    assert isc["enabled"]["steps"] == isc["disabled"]["steps"] == isc["common_steps"] == 150
+    assert doc["setup"]["experiments"] == ["isc"] and doc["setup"]["isc_paths"] == "one"
+
+
+def test_main_rejects_unknown_experiment(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["tang2024", "--out", str(tmp_path), "--experiments", "isc,camra"])
+    assert "camera" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_tang2024_isc_all_paths(tmp_path):
+    """Both full scans of all eight paths (~30 s): every path visited to the end, rows finite."""
+    assert main(["tang2024", "--out", str(tmp_path), "--experiments", "isc"]) == 0
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert len(doc["rows"]) == 5 and all(np.isfinite(r["ours"]) for r in doc["rows"])
+    isc = doc["diagnostics"]["isc"]
+    for mode in ("enabled", "disabled"):
+        assert isc[mode]["final_progress"] == pytest.approx(1.0) and not isc[mode]["terminated"]
+    assert all("8 paths" in r["metric"] for r in doc["rows"])
