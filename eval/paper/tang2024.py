@@ -340,7 +340,7 @@ def isc_figure_png(with_isc: IscTrace, without_isc: IscTrace) -> bytes:
 
 
 def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Binary sibling of :func:`eval.paper._common.write_atomic`: temporary file, then an atomic rename."""
+    """Binary sibling of :func:`rus_gym.pipeline.cli.write_atomic`: temporary file, then an atomic rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
