@@ -357,10 +357,15 @@ class CardiacEnv(RusEnv):
         info["path_end"] = path_end
         return info
 
+    def _progress(self) -> float:
+        """Fraction of the episode's path length (all its paths) scanned so far, in [0, 1]."""
+        lengths = self.task.path_lengths
+        total = float(sum(lengths[k] for k in self._order))
+        done = sum(lengths[k] for k in self._order[: self._order_pos])
+        return float(np.clip((done + min(self._s, self._cum[-1])) / max(total, 1e-9), 0.0, 1.0))
+
     def _info(self, reward_free: bool = False) -> dict[str, Any]:
-        total = float(sum(self.task.path_lengths[k] for k in self._order))
-        done = sum(self.task.path_lengths[k] for k in self._order[: self._order_pos])
-        progress = float(np.clip((done + min(self._s, self._cum[-1])) / max(total, 1e-9), 0.0, 1.0))
+        progress = self._progress()
         T = self.task.scene.T_world_probe()
         info: dict[str, Any] = {
             "mu0": self._mu0,
@@ -388,8 +393,6 @@ class CardiacEnv(RusEnv):
         if self.obs_mode is ObsMode.IMAGE:
             return img
         info_law = self._law
-        total = float(sum(self.task.path_lengths[k] for k in self._order))
-        done = sum(self.task.path_lengths[k] for k in self._order[: self._order_pos])
         f = np.empty(len(FEATURE_NAMES), np.float32)
         f[:N_REGIONS] = self._mu
         f[N_REGIONS] = self._mu0
@@ -399,7 +402,7 @@ class CardiacEnv(RusEnv):
         f[31] = self._tilt_in / self.max_tilt
         f[32] = self._tilt_out / self.max_tilt
         f[33] = self._depth / self.max_depth
-        f[34] = (done + min(self._s, self._cum[-1])) / max(total, 1e-9)
+        f[34] = self._progress()
         f[35] = info_law.delta_phi / self.max_tilt_step
         f[36] = -info_law.delta_z / self.max_depth
         f[37] = (self._force - self.f_ref) / self.f_ref
