@@ -176,6 +176,33 @@ def _normalize_inputs(model: BaseAlgorithm, vecnorm: VecNormalize) -> None:
     setattr(model, "obs_normalizer", vecnorm)  # noqa: B010
 
 
+def matching_key(model: BaseAlgorithm, env: gym.Env | VecEnv) -> str | None:
+    """The key of ``env``'s ``Dict`` observation space whose subspace is the model's observation space
+    (e.g. ``"features"`` for an agent trained with ``obs_mode="features"`` run on a ``"dict"`` env), else
+    ``None`` (also when the spaces match as they are)."""
+    obs_space = env.observation_space
+    if model.observation_space == obs_space or not isinstance(obs_space, gym.spaces.Dict):
+        return None
+    for key, sub in obs_space.spaces.items():
+        if model.observation_space == sub:
+            return key
+    return None
+
+
+def _select_key(model: BaseAlgorithm, key: str) -> None:
+    """Make ``model.predict`` take the env's dict observations and read only ``obs[key]``."""
+    inner_predict = model.predict
+
+    def predict(
+        observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = False
+    ) -> Any:
+        return inner_predict(observation[key], state, episode_start, deterministic)
+
+    predict.__doc__ = inner_predict.__doc__
+    setattr(model, "predict", predict)  # noqa: B010
+    setattr(model, "observation_key", key)  # noqa: B010
+
+
 def load_file(
     path: str | Path, env_id: str | None = None, env: gym.Env | VecEnv | None = None, **env_kwargs: Any
 ) -> BaseAlgorithm:
@@ -185,7 +212,10 @@ def load_file(
         path: the model file. **Loading runs code from it: only trusted files.**
         env_id: check the model against this env: its ``meta.json`` (if any) must name the same env id,
             and its spaces must match ``gymnasium.make(env_id, **env_kwargs)``'s.
-        env: check the model against this env instance and attach it (``model.get_env()``).
+        env: check the model against this env instance and attach it (``model.get_env()``). A model trained
+            on one entry of a dict observation (``obs_mode="features"``) also runs on the ``"dict"`` env: its
+            ``predict`` then takes the dict and reads that entry (``model.observation_key``); it is not
+            attached then.
 
     When a ``vecnormalize.pkl`` lies beside ``path`` (the run normalised observations), the returned
     model's ``predict`` takes *raw* observations and normalises them itself with those statistics
@@ -220,12 +250,17 @@ def load_file(
             check_spaces(model, probe, f"model {path.name}")
         finally:
             probe.close()
-    if env is not None:
+    key = matching_key(model, env) if env is not None else None
+    if env is not None and key is None:
         check_spaces(model, env, f"model {path.name}")
         model.set_env(env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env]))
+    elif env is not None and model.action_space != env.action_space:
+        check_spaces(model, env, f"model {path.name}")  # raises, naming the action spaces
     vecnorm_file = path.parent / "vecnormalize.pkl"
     if vecnorm_file.is_file():
         _normalize_inputs(model, _read_normalizer(vecnorm_file))
+    if key is not None:
+        _select_key(model, key)
     return model
 
 

@@ -277,13 +277,21 @@ def pose7_from_transform(T: ArrayLike) -> FloatArray:
     return np.concatenate([m[:3, 3], quat_from_matrix(m[:3, :3])])
 
 
-def interpolate_transform(T0: ArrayLike, T1: ArrayLike, u: float) -> FloatArray:
+def interpolate_transform(
+    T0: ArrayLike, T1: ArrayLike, u: float, *, q0: FloatArray | None = None, q1: FloatArray | None = None
+) -> FloatArray:
     """Pose between ``T0`` (u = 0) and ``T1`` (u = 1): linear in position, spherical-linear (slerp) in rotation
-    along the shorter arc, so the orientation changes at a constant rate without jumps."""
+    along the shorter arc, so the orientation changes at a constant rate without jumps.
+
+    ``q0``, ``q1``: the rotations' :func:`quat_from_matrix`, if the caller has them already (a path sampled
+    many times per segment); they are not modified.
+    """
     a = np.asarray(T0, dtype=np.float64)
     b = np.asarray(T1, dtype=np.float64)
-    q0 = quat_from_matrix(a[:3, :3])
-    q1 = quat_from_matrix(b[:3, :3])
+    if q0 is None:
+        q0 = quat_from_matrix(a[:3, :3])
+    if q1 is None:
+        q1 = quat_from_matrix(b[:3, :3])
     d = float(q0 @ q1)
     if d < 0.0:
         q1, d = -q1, -d

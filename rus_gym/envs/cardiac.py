@@ -26,12 +26,15 @@ darkens that side of the sector — a runaway the ISC would chase). In residual 
 
 ## Observation Space
 ``obs_mode="image"``: ``Box(0, 255, (1, 128, 128), uint8)`` — the scan-converted B-mode frame.
-``obs_mode="features"``: ``Box(FEATURE_LOW, FEATURE_HIGH, (38,), float32)``, entries named by :data:`FEATURE_NAMES`:
+``obs_mode="features"``: ``Box(FEATURE_LOW, FEATURE_HIGH, (45,), float32)``, entries named by :data:`FEATURE_NAMES`:
 the 24 sub-region means μ_j and μ0 of Tang's annulus Ω (Eq. 14, grey values in [0, 1]); the probe's
 force/torque in its own frame (N/10, N·m); the accumulated in-plane and out-of-plane tilts and the depth
 offset (each divided by its limit); path progress in [0, 1]; the paper's law for this step — the ISC
 steering increment and the admittance Δz, both expressed in action units — and the force error
-(F − F_ref)/F_ref. ``obs_mode="dict"``: ``{"image": …, "features": …}``.
+(F − F_ref)/F_ref; then a short memory, so that a memoryless policy can tell which way a tilt moved the
+image: the change of μ0 over the last step and over the last 5 steps, the change of both tilts over the
+last 5 steps (in units of ``max_tilt``) and the previous action (zeros at the start of a path).
+``obs_mode="dict"``: ``{"image": …, "features": …}``.
 
 ## Rewards
 Per step ``r = Σ_k r_k``, each term in ``info["reward_<k>"]``:
@@ -57,8 +60,10 @@ than ``contact_loss_s`` (0.5 s). Truncation: the end of the path(s) (and the reg
 (m/s, default 0.01), ``f_ref`` (N, 5), ``max_tilt_step_deg`` (2), ``max_tilt_deg`` (15), ``max_depth_mm``
 (5), ``isc_gain`` (K of Eq. 15, 0.5: the paper gives no value; half of each correction per step keeps the
 iterative law from overshooting on speckle-driven jumps of a − b), reward weights ``w_quality, w_visibility,
-w_centring, w_force, w_action, w_jerk``, ``render_mode``. Fixed choices: tissue damping ratio 0.1, admittance
-M_d = 1 kg, B_d = 250 N·s/m, K_d = 100 N/m (see the code comments for why), ISC dead band |a − b| ≤ 1.
+w_centring, w_force, w_action, w_jerk``, ``render_mode``, ``task_cache_size`` (subjects whose scene,
+simulator and plan are kept in memory per process, 8; about 110 MB each). Fixed choices: tissue damping
+ratio 0.1, admittance M_d = 1 kg, B_d = 250 N·s/m, K_d = 100 N/m (see the code comments for why), ISC dead
+band |a − b| ≤ 1.
 
 ## Version History
 * v0: initial release.
@@ -79,7 +84,7 @@ from rus_gym.control.coordination import coordinate
 from rus_gym.control.isc import MU0_GATE
 from rus_gym.envs.base import CONTROL_HZ, ActionMode, ObsMode, RewardBook, RusEnv
 from rus_gym.errors import check_choice
-from rus_gym.geometry import interpolate_transform, rotx, roty
+from rus_gym.geometry import interpolate_transform, quat_from_matrix, rotx, roty
 
 N_REGIONS = 24
 FEATURE_NAMES: tuple[str, ...] = (
@@ -90,15 +95,22 @@ FEATURE_NAMES: tuple[str, ...] = (
     "progress",
     "law_steer", "law_depth",
     "force_error",
+    "mu0_change_1", "mu0_change_5", "tilt_inplane_change_5", "tilt_outplane_change_5",
+    "prev_action_0", "prev_action_1", "prev_action_2",
 )
 """Names of the ``features`` observation entries, in order (see the module docstring)."""
 FEATURE_INDEX = {n: i for i, n in enumerate(FEATURE_NAMES)}
 TISSUE_DAMPING_RATIO = 0.1
 # Bounds of the features (values are clipped into them): grey means in [0, 1]; force / 10 N and torque
 # (N·m) in ±10; tilts, depth and the law's commands in action units (±1); progress in [0, 1]; force error
-# (F − F_ref)/F_ref in [−1, 20].
-FEATURE_LOW = np.array([0.0] * 25 + [-10.0] * 6 + [-1.0] * 3 + [0.0] + [-1.0] * 2 + [-1.0], np.float32)
-FEATURE_HIGH = np.array([1.0] * 25 + [10.0] * 6 + [1.0] * 3 + [1.0] + [1.0] * 2 + [20.0], np.float32)
+# (F − F_ref)/F_ref in [−1, 20]; changes of μ0 in ±1, of the tilts (action units) in ±2; the previous
+# action in ±1.
+HISTORY = 5
+"""Steps over which the ``*_change_5`` features are taken (1/6 s at 30 Hz)."""
+FEATURE_LOW = np.array([0.0] * 25 + [-10.0] * 6 + [-1.0] * 3 + [0.0] + [-1.0] * 2 + [-1.0]
+                       + [-1.0] * 2 + [-2.0] * 2 + [-1.0] * 3, np.float32)
+FEATURE_HIGH = np.array([1.0] * 25 + [10.0] * 6 + [1.0] * 3 + [1.0] + [1.0] * 2 + [20.0]
+                        + [1.0] * 2 + [2.0] * 2 + [1.0] * 3, np.float32)
 
 
 @dataclass
@@ -113,6 +125,15 @@ class CardiacTask:
     paths: list[NDArray[np.float64]]  # each (N, 4, 4) T_world_probe along the path, equal arc length
     path_lengths: list[float]
     heart_labels: NDArray[np.uint8]
+    heart_lut: NDArray[np.bool_] | None = None  # (256,) True at the heart's labels: ``np.isin`` as a lookup
+    apex_px: tuple[float, float] | None = None  # the probe's image apex (constant; costly to recompute per step)
+
+    def __post_init__(self) -> None:
+        if self.heart_lut is None:
+            self.heart_lut = np.zeros(256, bool)
+            self.heart_lut[self.heart_labels] = True
+        if self.apex_px is None:
+            self.apex_px = self.sim.probe.apex_px
 
 
 class CardiacEnv(RusEnv):
@@ -140,9 +161,11 @@ class CardiacEnv(RusEnv):
         render_mode: str | None = None,
         force_abort: float = 15.0,
         contact_loss_s: float = 0.5,
+        task_cache_size: int = 8,
     ):
         super().__init__(subjects=subjects, obs_mode=obs_mode, action_mode=action_mode,
-                         render_mode=render_mode, force_abort=force_abort, contact_loss_s=contact_loss_s)
+                         render_mode=render_mode, force_abort=force_abort, contact_loss_s=contact_loss_s,
+                         task_cache_size=task_cache_size)
         self.paths_mode = check_choice("paths", paths, ["one", "all"])
         for name, v in {"scan_speed": scan_speed, "f_ref": f_ref, "max_tilt_step_deg": max_tilt_step_deg,
                         "max_tilt_deg": max_tilt_deg, "max_depth_mm": max_depth_mm}.items():
@@ -213,7 +236,10 @@ class CardiacEnv(RusEnv):
         i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2))
         seg = cum[i + 1] - cum[i]
         u = 0.0 if seg <= 0 else (s - cum[i]) / seg
-        return interpolate_transform(P[i], P[i + 1], u)
+        q = self._path_quats.get(i)
+        if q is None:  # the segment's end quaternions, computed once per path (consecutive steps share them)
+            q = self._path_quats[i] = (quat_from_matrix(P[i][:3, :3]), quat_from_matrix(P[i + 1][:3, :3]))
+        return interpolate_transform(P[i], P[i + 1], u, q0=q[0], q1=q[1])
 
     def _command_pose(self) -> NDArray[np.float64]:
         """Eq. 13/16 in the probe frame: planned pose, tilted in and out of plane about the face centre, then
@@ -228,12 +254,15 @@ class CardiacEnv(RusEnv):
         task: CardiacTask = self.task
         self._path_index = k
         self._path = task.paths[k]
+        self._path_quats: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         steps = np.linalg.norm(np.diff(self._path[:, :3, 3], axis=0), axis=1)
         self._cum = np.concatenate([[0.0], np.cumsum(steps)])
         self._s = 0.0
         self._tilt_in = 0.0
         self._tilt_out = 0.0
         self._depth = 0.0
+        self._memory: list[tuple[float, float, float]] = []  # (μ0, tilt_in, tilt_out) of the last frames
+        self._last_action = np.zeros(3)
         self._adm.reset()
         sc = task.scene
         # the initial point: the probe placed on the planned pose at the nominal indentation F_ref / k
@@ -285,6 +314,8 @@ class CardiacEnv(RusEnv):
         self._frame = task.sim.render(T_body_probe, coupling, force=self._force, t=sc.time)
         mu, mu0 = task.isc.means(self._frame.bmode)
         self._mu, self._mu0 = mu, mu0
+        self._memory.append((float(mu0), self._tilt_in, self._tilt_out))
+        del self._memory[: -(HISTORY + 1)]
         active = mu0 > MU0_GATE
         if active:
             a, b = invalid_edge_counts(mu, mu0)
@@ -330,12 +361,12 @@ class CardiacEnv(RusEnv):
         self._sense()
         # reward terms
         fr = self._frame
-        heart = np.isin(fr.labels, task.heart_labels)
+        heart = task.heart_lut[fr.labels]
         n_heart = int(heart.sum())
         vis = float((heart & fr.visible).sum() / n_heart) if n_heart else 0.0
         if n_heart:
             rr, cc = np.nonzero(heart)
-            apex = task.sim.probe.apex_px
+            apex = task.apex_px
             theta_c = float(np.arctan2(cc.mean() - apex[1], rr.mean() - apex[0]))
             centring = max(0.0, 1.0 - abs(theta_c) / (task.sim.probe.sector / 2))
         else:
@@ -345,6 +376,7 @@ class CardiacEnv(RusEnv):
         a2 = self._prev_actions
         jerk = action - 2 * a2[1] + a2[0]
         self._prev_actions = np.stack([a2[1], action])
+        self._last_action = action.copy()
         w = self.w
         book.add("quality", w["quality"] * self._mu0)
         book.add("visibility", w["visibility"] * vis)
@@ -406,6 +438,12 @@ class CardiacEnv(RusEnv):
         f[35] = info_law.delta_phi / self.max_tilt_step
         f[36] = -info_law.delta_z / self.max_depth
         f[37] = (self._force - self.f_ref) / self.f_ref
+        mem = self._memory
+        f[38] = mem[-1][0] - mem[-2][0] if len(mem) > 1 else 0.0
+        f[39] = mem[-1][0] - mem[0][0]
+        f[40] = (mem[-1][1] - mem[0][1]) / self.max_tilt
+        f[41] = (mem[-1][2] - mem[0][2]) / self.max_tilt
+        f[42:45] = self._last_action
         np.clip(f, FEATURE_LOW, FEATURE_HIGH, out=f)
         if self.obs_mode is ObsMode.FEATURES:
             return f

@@ -154,3 +154,31 @@ def test_every_shipped_entry_is_complete_and_loads(name: str) -> None:
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(action)
+
+
+class _DictPendulum(gym.ObservationWrapper):
+    """Pendulum whose observation is ``{"features": the Box observation, "extra": Box(2,)}``."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.observation_space = gym.spaces.Dict(
+            {"features": env.observation_space, "extra": gym.spaces.Box(-1.0, 1.0, (2,), np.float32)}
+        )
+
+    def observation(self, observation: np.ndarray) -> dict:
+        return {"features": observation, "extra": np.zeros(2, np.float32)}
+
+
+def test_features_model_runs_on_a_dict_env(models: dict[str, Path]) -> None:
+    env = _DictPendulum(gym.make("Pendulum-v1"))
+    model = zoo.load_file(models["ppo"], env=env)
+    assert model.observation_key == "features"
+    reference = PPO.load(models["ppo"], device="cpu")
+    obs, _ = env.reset(seed=0)
+    got, _ = model.predict(obs, deterministic=True)
+    want, _ = reference.predict(obs["features"], deterministic=True)
+    np.testing.assert_array_equal(got, want)
+    # a dict env without a matching entry is still a mismatch naming the spaces
+    other = gym.make("MountainCarContinuous-v0")
+    with pytest.raises(ValueError, match="observation space"):
+        zoo.load_file(models["ppo"], env=other)

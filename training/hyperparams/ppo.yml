@@ -36,6 +36,12 @@ RusCardiac-v0:
     activation_fn: Tanh
     log_std_init: -1.0
   obs_modes:
+    features:           # the shipped agent's mode: 45 features incl. a 5-step memory, no image
+      n_steps: 1024     # × 2 envs ≈ 7 episodes of one path per update
+      batch_size: 256
+      learning_rate: 3.0e-4
+      gamma: 0.98
+      ent_coef: 0.001
     dict:
       policy: MultiInputPolicy
       policy_kwargs:
