@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from rus_gym.envs import _threads
 from rus_gym.errors import UnknownNameError, check_choice
 
 CONTROL_HZ = 30.0
@@ -218,13 +219,15 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         if task is None:
             task = self._build_task(sid)
             self._tasks.put(sid, task)
+            _threads.refresh()  # building may have loaded scipy's or numba's BLAS
         self.task = task
         self.subject_id = sid
         self._no_contact_s = 0.0
         self._clipped_total = 0
-        info = self._reset_task(options)
-        info["subject"] = sid
-        return self._observe(), info
+        with _threads.single_blas():
+            info = self._reset_task(options)
+            info["subject"] = sid
+            return self._observe(), info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self.task is None:
@@ -234,7 +237,9 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         a, n_clipped = check_action(action, tuple(shape))
         self._clipped_total += n_clipped
         book = RewardBook()
-        info = self._step_task(a, book)
+        with _threads.single_blas():  # the step's tiny linear algebra would only wake spinning BLAS threads
+            info = self._step_task(a, book)
+            obs = self._observe()
         terminated = False
         force = float(info.get("force", 0.0))
         if force > self.force_abort:
@@ -252,7 +257,7 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         info["actions_clipped"] = n_clipped
         info["actions_clipped_total"] = self._clipped_total
         info["subject"] = self.subject_id
-        return self._observe(), book.total, terminated, truncated and not terminated, info
+        return obs, book.total, terminated, truncated and not terminated, info
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":

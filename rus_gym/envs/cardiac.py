@@ -72,7 +72,7 @@ band |a − b| ≤ 1.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -125,15 +125,13 @@ class CardiacTask:
     paths: list[NDArray[np.float64]]  # each (N, 4, 4) T_world_probe along the path, equal arc length
     path_lengths: list[float]
     heart_labels: NDArray[np.uint8]
-    heart_lut: NDArray[np.bool_] | None = None  # (256,) True at the heart's labels: ``np.isin`` as a lookup
-    apex_px: tuple[float, float] | None = None  # the probe's image apex (constant; costly to recompute per step)
+    heart_lut: NDArray[np.bool_] = field(init=False, repr=False)  # (256,) True at the heart's labels
+    apex_px: tuple[float, float] = field(init=False)  # the probe's image apex (constant, costly per step)
 
     def __post_init__(self) -> None:
-        if self.heart_lut is None:
-            self.heart_lut = np.zeros(256, bool)
-            self.heart_lut[self.heart_labels] = True
-        if self.apex_px is None:
-            self.apex_px = self.sim.probe.apex_px
+        self.heart_lut = np.zeros(256, bool)  # ``np.isin(labels, heart_labels)`` as one lookup
+        self.heart_lut[self.heart_labels] = True
+        self.apex_px = self.sim.probe.apex_px
 
 
 class CardiacEnv(RusEnv):
@@ -232,8 +230,8 @@ class CardiacEnv(RusEnv):
         """Planned probe pose at arc length ``s`` of the current path (linear in position, slerp in rotation)."""
         P = self._path
         cum = self._cum
-        s = float(np.clip(s, 0.0, cum[-1]))
-        i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2))
+        s = _clip(s, 0.0, cum[-1])
+        i = min(max(int(np.searchsorted(cum, s, side="right")) - 1, 0), len(cum) - 2)
         seg = cum[i + 1] - cum[i]
         u = 0.0 if seg <= 0 else (s - cum[i]) / seg
         q = self._path_quats.get(i)
@@ -336,9 +334,8 @@ class CardiacEnv(RusEnv):
         law = self._law
         residual = self.action_mode is ActionMode.RESIDUAL
         steer = (law.delta_phi if residual else 0.0) + action[0] * self.max_tilt_step
-        self._tilt_in = float(np.clip(self._tilt_in + steer, -self.max_tilt, self.max_tilt))
-        self._tilt_out = float(np.clip(self._tilt_out + action[1] * self.max_tilt_step, -self.max_tilt,
-                                       self.max_tilt))
+        self._tilt_in = _clip(self._tilt_in + steer, -self.max_tilt, self.max_tilt)
+        self._tilt_out = _clip(self._tilt_out + action[1] * self.max_tilt_step, -self.max_tilt, self.max_tilt)
         # admittance Δz > 0 retracts; the depth offset > 0 presses (along the beam)
         self._depth = (-law.delta_z if residual else 0.0) + action[2] * self.max_depth
         self._s += self.scan_speed * self.dt
@@ -362,12 +359,16 @@ class CardiacEnv(RusEnv):
         # reward terms
         fr = self._frame
         heart = task.heart_lut[fr.labels]
-        n_heart = int(heart.sum())
+        rows = heart.sum(axis=1)  # heart pixels per row (and below per column): the centroid without np.nonzero
+        n_heart = int(rows.sum())
         vis = float((heart & fr.visible).sum() / n_heart) if n_heart else 0.0
         if n_heart:
-            rr, cc = np.nonzero(heart)
+            cols = heart.sum(axis=0)
+            # exact integer moments over the count: the same float64 means as those of np.nonzero's indices
+            r_mean = float(int(rows @ np.arange(rows.size))) / n_heart
+            c_mean = float(int(cols @ np.arange(cols.size))) / n_heart
             apex = task.apex_px
-            theta_c = float(np.arctan2(cc.mean() - apex[1], rr.mean() - apex[0]))
+            theta_c = float(np.arctan2(c_mean - apex[1], r_mean - apex[0]))
             centring = max(0.0, 1.0 - abs(theta_c) / (task.sim.probe.sector / 2))
         else:
             theta_c, centring = 0.0, 0.0
@@ -394,7 +395,7 @@ class CardiacEnv(RusEnv):
         lengths = self.task.path_lengths
         total = float(sum(lengths[k] for k in self._order))
         done = sum(lengths[k] for k in self._order[: self._order_pos])
-        return float(np.clip((done + min(self._s, self._cum[-1])) / max(total, 1e-9), 0.0, 1.0))
+        return _clip((done + min(self._s, self._cum[-1])) / max(total, 1e-9), 0.0, 1.0)
 
     def _info(self, reward_free: bool = False) -> dict[str, Any]:
         progress = self._progress()
@@ -492,6 +493,15 @@ class CardiacEnv(RusEnv):
                     (40, 90, 200), 1)
         cv2.putText(strip, f"mu0 {self._mu0:.3f}", (210, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
         return np.concatenate([top, strip], axis=0)
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` of a scalar without numpy's call overhead, with numpy's rules for NaN
+    (kept) and ties (``x`` is kept, so ``-0.0`` clipped at ``0.0`` stays ``-0.0``)."""
+    if x != x:
+        return float(x)
+    m = x if x >= lo else lo
+    return float(m if m <= hi else hi)
 
 
 # 17 physics substeps of a 30 Hz period in 6 force samples (≈ 180 Hz; the paper reads force at 200 Hz)

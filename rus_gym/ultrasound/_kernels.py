@@ -196,12 +196,35 @@ def march(
         prev_z = z_couplant
         prev_lab = -1
         leading = True
+        # The finest volume's ray parameters in registers: most samples are found there (the same arithmetic
+        # as in :func:`_lookup`, which serves the rest).
+        fa, fb, fc = f0[0, 0], f0[0, 1], f0[0, 2]
+        ga, gb, gc = df[0, 0], df[0, 1], df[0, 2]
+        lo0, hi0 = t_in[0], t_out[0]
+        na, nb, nc = vol_shape[0, 0] - 1, vol_shape[0, 1] - 1, vol_shape[0, 2] - 1
+        off0, sb, sc = vol_off[0], vol_shape[0, 1], vol_shape[0, 2]
+        # The current label's tissue parameters (refreshed where the label changes).
+        l_step = 1.0
+        l_mu1 = 0.0
+        l_sigma = 0.0
+        l_scat = False
+        l_mu0 = 0.0
+        l_ti = np.int64(0)
+        l_tj = np.int64(0)
+        l_tk = np.int64(0)
         for s in range(n_samp):
             ro = lookup_r[s]
             px = ox + dx * ro
             py = oy + dy * ro
             pz = oz + dz * ro
-            lab, v, i, j, k = _lookup(ro, f0, df, t_in, t_out, vol_data, vol_off, vol_shape, n_vol)
+            if ro >= lo0 and ro < hi0:
+                i = min(max(int(fa + ga * ro), 0), na)
+                j = min(max(int(fb + gb * ro), 0), nb)
+                k = min(max(int(fc + gc * ro), 0), nc)
+                lab = vol_data[_vidx(off0, i, j, k, sb, sc)]
+                v = 0
+            else:
+                lab, v, i, j, k = _lookup(ro, f0, df, t_in, t_out, vol_data, vol_off, vol_shape, n_vol)
             out_lab[l, s] = lab
             if leading and lab == 0:
                 out_re[l, s] = 0.0
@@ -230,19 +253,27 @@ def march(
                     amp *= 1.0 - refl
                 prev_lab = lab
                 prev_z = z2
-            amp *= amp_step[lab]
+                l_step = amp_step[lab]
+                l_mu1 = mu1[lab]
+                l_sigma = sigma[lab]
+                l_scat = l_mu1 != 0.0 or l_sigma != 0.0
+                l_mu0 = mu0_u8[lab]
+                l_ti = tex_off[lab, 0]
+                l_tj = tex_off[lab, 1]
+                l_tk = tex_off[lab, 2]
+            amp *= l_step
             # Diffuse scattering from the texture fixed in the body frame.
-            if mu1[lab] != 0.0 or sigma[lab] != 0.0:
-                ti = (math.floor(px * tex_inv) + tex_off[lab, 0]) & tex_mask
-                tj = (math.floor(py * tex_inv) + tex_off[lab, 1]) & tex_mask
-                tk = (math.floor(pz * tex_inv) + tex_off[lab, 2]) & tex_mask
+            if l_scat:
+                ti = (math.floor(px * tex_inv) + l_ti) & tex_mask
+                tj = (math.floor(py * tex_inv) + l_tj) & tex_mask
+                tk = (math.floor(pz * tex_inv) + l_tk) & tex_mask
                 # Bricked layout (8³ texels per brick, 4 int8 per texel) in one flat array.
                 q = (((((ti >> 3) << tex_bb) | (tj >> 3)) << tex_bb | (tk >> 3)) << 11) | (
                     ((ti & 7) << 8) | ((tj & 7) << 5) | ((tk & 7) << 2)
                 )
                 # Branch-free: presence is a coin flip per texel; a branch would mispredict half the time.
-                present = 1.0 if tex[q + 3] > mu0_u8[lab] else 0.0
-                g = max(mu1[lab] + sigma[lab] * TEX_SCALE * tex[q + 2], 0.0) * present
+                present = 1.0 if tex[q + 3] > l_mu0 else 0.0
+                g = max(l_mu1 + l_sigma * TEX_SCALE * tex[q + 2], 0.0) * present
                 a = g * amp * TEX_SCALE
                 re += a * tex[q]
                 im += a * tex[q + 1]
@@ -354,3 +385,22 @@ def psf_log(
             g = (c10l2 * lg2 + gain_db[s] + dyn32) * inv_dyn
             g = min(max(g, np.float32(0.0)), np.float32(255.0))
             out_u8[l, s] = np.uint8(g + np.float32(0.5)) if g < np.float32(254.5) else np.uint8(255)
+
+
+
+@njit(cache=True, nogil=True)
+def scan_convert(beam, labvis, lin_idx, lin_w, nn_idx, nn_keep, out_u8, out_lv):  # pragma: no cover - jit
+    """Both scan conversions of a frame in one pass over flat arrays, with the tables of
+    :func:`rus_gym.ultrasound.simulator.scan_conversion_tables` (bit-identical to ``cv2.remap``):
+
+    * ``out_u8[p] = (Σ_k lin_w[p, k] · beam[lin_idx[p, k]] + 2¹⁴) >> 15`` — OpenCV's fixed-point bilinear
+      interpolation of the uint8 beam image (weights summing to 2¹⁵, 0 for neighbours outside the image);
+    * ``out_lv[p] = labvis[nn_idx[p]] · nn_keep[p]`` — nearest neighbour of the label/visibility pairs (one
+      uint16 each), 0 outside.
+    """
+    for p in range(out_u8.shape[0]):
+        acc = np.int32(1 << 14)
+        for k in range(4):
+            acc += lin_w[p, k] * np.int32(beam[lin_idx[p, k]])
+        out_u8[p] = np.uint8(acc >> 15)
+        out_lv[p] = labvis[nn_idx[p]] * nn_keep[p]

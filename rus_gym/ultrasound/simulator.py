@@ -157,6 +157,7 @@ class Simulator:
         self._map_x, self._map_y = probe.scan_conversion_maps()
         # Fixed-point maps: cv2.remap runs about twice as fast with them (same result to 1/32 pixel).
         self._map1, self._map2 = cv2.convertMaps(self._map_x, self._map_y, cv2.CV_16SC2)
+        self._sc_tables = _checked_scan_conversion_tables(self._map1, self._map2, (probe.n_lines, probe.n_samples))
         self.fov = np.asarray(self._map_x >= 0)
         L, S = probe.n_lines, probe.n_samples
         f32 = np.float32
@@ -393,17 +394,7 @@ class Simulator:
             self._env,
             with_envelope,
         )
-        bmode = cv2.remap(
-            beam, self._map1, self._map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-        )
-        lv = cv2.remap(
-            self._labvis,
-            self._map1,
-            self._map2,
-            cv2.INTER_NEAREST,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=0,
-        )
+        bmode, lv = self._scan_convert(beam)
         return Frame(
             bmode=np.asarray(bmode, dtype=np.uint8),
             beam=beam,
@@ -414,6 +405,27 @@ class Simulator:
             T_body_probe=T,
             t=float(t),
         )
+
+    def _scan_convert(self, beam: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        """``beam`` (bilinear) and ``_labvis`` (nearest) scan-converted to new ``(H, W)`` and ``(H, W, 2)``
+        arrays: one compiled pass when the tables passed their check against OpenCV, else ``cv2.remap``."""
+        tab = getattr(self, "_sc_tables", None)
+        if tab is None:
+            bmode = cv2.remap(
+                beam, self._map1, self._map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+            )
+            lv = cv2.remap(
+                self._labvis, self._map1, self._map2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0,
+            )
+            return np.asarray(bmode, np.uint8), np.asarray(lv, np.uint8)
+        h, w = self._map1.shape[:2]
+        out = np.empty((h, w), np.uint8)
+        out_lv = np.empty((h, w, 2), np.uint8)
+        lin_idx, lin_w, nn_idx, nn_keep = tab
+        _kernels.scan_convert(beam.reshape(-1), self._labvis.reshape(-1).view(np.uint16), lin_idx, lin_w, nn_idx,
+                              nn_keep, out.reshape(-1), out_lv.reshape(-1).view(np.uint16))
+        return out, out_lv
 
     def beam_labels(self) -> NDArray[np.uint8]:
         """Beam-space labels ``(n_lines, n_samples)`` of the last :meth:`render` (a copy)."""
@@ -467,8 +479,64 @@ class Simulator:
             self._env,
             self._labvis,
             self._h_lat,
+            *(getattr(self, "_sc_tables", None) or ()),
         ]
         return int(sum(a.nbytes for a in arrs))
+
+
+def scan_conversion_tables(
+    map1: NDArray[Any], map2: NDArray[Any], src_shape: tuple[int, int]
+) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int32], NDArray[np.uint16]]:
+    """Flat gather tables of ``cv2.remap`` with fixed-point maps (``cv2.convertMaps(…, cv2.CV_16SC2)``) and
+    ``BORDER_CONSTANT`` 0 over a ``src_shape`` image, for :func:`_kernels.scan_convert`.
+
+    ``map1`` holds the integer source pixel ``(x, y)``, ``map2 = 32 fy + fx`` the fraction in 1/32 pixel.
+    Bilinear (``INTER_LINEAR``, uint8): OpenCV's integer weights ``32 (32 − fx)(32 − fy)``, ``32 fx (32 − fy)``,
+    ``32 (32 − fx) fy``, ``32 fx fy`` of the four neighbours (exact products, summing to 2¹⁵), zeroed where a
+    neighbour lies outside. Nearest (``INTER_NEAREST``): the pixel rounded by the fraction (``+1`` from ½ on).
+    Returns ``(lin_idx (P, 4), lin_w (P, 4), nn_idx (P,), nn_keep (P,))``, ``P`` the output pixels.
+    """
+    h, w = src_shape
+    x = map1[..., 0].reshape(-1).astype(np.int64)
+    y = map1[..., 1].reshape(-1).astype(np.int64)
+    fx = (map2.reshape(-1) & 31).astype(np.int64)
+    fy = (map2.reshape(-1) >> 5).astype(np.int64)
+    idx, wts = [], []
+    for dy, wy in ((0, 32 - fy), (1, fy)):
+        for dx, wx in ((0, 32 - fx), (1, fx)):
+            xi, yi = x + dx, y + dy
+            inside = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+            idx.append(np.where(inside, yi * w + xi, 0))
+            wts.append(np.where(inside, 32 * wx * wy, 0))
+    xn, yn = x + (fx >= 16), y + (fy >= 16)
+    keep = (xn >= 0) & (xn < w) & (yn >= 0) & (yn < h)
+    return (
+        np.ascontiguousarray(np.stack(idx, axis=1), dtype=np.int32),
+        np.ascontiguousarray(np.stack(wts, axis=1), dtype=np.int32),
+        np.where(keep, yn * w + xn, 0).astype(np.int32),
+        keep.astype(np.uint16),
+    )
+
+
+def _checked_scan_conversion_tables(
+    map1: NDArray[Any], map2: NDArray[Any], src_shape: tuple[int, int]
+) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int32], NDArray[np.uint16]] | None:
+    """:func:`scan_conversion_tables`, or ``None`` (use ``cv2.remap``) if they do not reproduce this OpenCV's
+    remap exactly on random images (a guard against a different OpenCV rounding; checked once per simulator)."""
+    tab = scan_conversion_tables(map1, map2, src_shape)
+    g = np.random.default_rng(12345)
+    h, w = map1.shape[:2]
+    for _ in range(2):
+        beam = g.integers(0, 256, src_shape, dtype=np.uint8)
+        lv = g.integers(0, 256, (*src_shape, 2), dtype=np.uint8)
+        ref = cv2.remap(beam, map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        ref_lv = cv2.remap(lv, map1, map2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        out, out_lv = np.empty((h, w), np.uint8), np.empty((h, w, 2), np.uint8)
+        _kernels.scan_convert(beam.reshape(-1), lv.reshape(-1).view(np.uint16), tab[0], tab[1], tab[2], tab[3],
+                              out.reshape(-1), out_lv.reshape(-1).view(np.uint16))
+        if not (np.array_equal(out, ref) and np.array_equal(out_lv, ref_lv)):
+            return None
+    return tab
 
 
 def _fast_transform(T_body_probe: ArrayLike) -> NDArray[np.float64]:

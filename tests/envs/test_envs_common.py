@@ -138,3 +138,15 @@ def test_pickle_round_trip(env_id):
 def test_unknown_env_id_suggests():
     with pytest.raises(gym.error.Error, match="RusCardiac"):
         gym.make("RusCardaic-v0")
+
+
+def test_single_blas_limits_and_restores_the_blas_pools() -> None:
+    """Env steps run with the OpenBLAS pools at one thread; the process's own counts come back afterwards."""
+    from rus_gym.envs import _threads
+
+    _threads.refresh()
+    pools = _threads._pools or []
+    before = [get() for _, get in pools]
+    with _threads.single_blas():
+        assert all(get() == 1 for _, get in pools)
+    assert [get() for _, get in pools] == before
