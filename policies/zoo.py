@@ -247,7 +247,8 @@ def load_file(
         )
         probe = gym.make(env_id, **kwargs)
         try:
-            check_spaces(model, probe, f"model {path.name}")
+            if matching_key(model, probe) is None or model.action_space != probe.action_space:
+                check_spaces(model, probe, f"model {path.name}")
         finally:
             probe.close()
     key = matching_key(model, env) if env is not None else None
