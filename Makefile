@@ -12,7 +12,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 .PHONY: help demo test test-slow bench lint clean-venv sysdeps
 
 help:
-	@echo "make demo       the main job: the paper's laws compared on built-in test subjects"
+	@echo "make demo       the main job: the trained agent vs the paper's laws on built-in test subjects"
 	@echo "make test       the test suite (fast; slow and bench markers excluded)"
 	@echo "make test-slow  the slow tests (training, long rollouts)"
 	@echo "make bench      the benchmark harness -> bench.json"
@@ -46,9 +46,9 @@ $(VENV)/.installed-bench: pyproject.toml $(VENV)/.installed-dev
 	$(PIP) install -q --disable-pip-version-check -e '.[dev,bench]' 2>&1 | grep -v '^WARNING: Location' || true
 	$(PY) -c 'import pymust' && touch $@
 
-# The main job: the paper's system against its ablations on three held-out test subjects.
-# (When a trained RusCardiac agent ships in policies/zoo, add zoo:ppo to --policies.)
-DEMO_POLICIES ?= isc_admittance,admittance,none
+# The main job: the shipped PPO agent (policies/zoo/RusCardiac-v0/ppo) against the paper's system and its
+# ablations on three held-out test subjects; the report's path is printed at the end.
+DEMO_POLICIES ?= zoo:ppo,isc_admittance,admittance,none
 demo: $(VENV)/.installed-dev
 	$(PY) -m eval.compare --env RusCardiac-v0 --policies $(DEMO_POLICIES) --baseline isc_admittance \
 	  --subjects test --n-subjects 3 --episodes 1 --seed 0 --out out/demo

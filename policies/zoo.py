@@ -254,7 +254,9 @@ def load_file(
     key = matching_key(model, env) if env is not None else None
     if env is not None and key is None:
         check_spaces(model, env, f"model {path.name}")
-        model.set_env(env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env]))
+        # loading with the env (not set_env) accepts another number of envs than the run trained with
+        model = _ALGOS[algo].load(path, env=env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env]),
+                                  device="cpu")
     elif env is not None and model.action_space != env.action_space:
         check_spaces(model, env, f"model {path.name}")  # raises, naming the action spaces
     vecnorm_file = path.parent / "vecnormalize.pkl"

@@ -139,6 +139,7 @@ def _meta(run_dir: Path, doc: dict[str, Any], model_file: Path, which: str) -> d
         "best_eval": best,
         "eval_subjects": "val" if env_accepts(config["env_id"], "subjects") else None,
         "git_commit": doc.get("git_commit"),
+        "git_dirty": doc.get("git_dirty"),
         "versions": doc.get("versions"),
         "host": doc.get("host"),
     }

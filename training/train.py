@@ -200,6 +200,23 @@ def git_commit() -> str | None:
     return res.stdout.strip() or None
 
 
+def git_dirty() -> bool | None:
+    """Whether tracked files differ from HEAD (the run's code is then not exactly :func:`git_commit`);
+    ``None`` outside a git checkout."""
+    try:
+        res = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return bool(res.stdout.strip()) if res.returncode == 0 else None
+
+
 def _now() -> str:
     return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
 
@@ -214,6 +231,7 @@ def write_config(config: TrainConfig, argv: Sequence[str], resumed_from: Checkpo
             "command": command,
             "versions": _versions(),
             "git_commit": git_commit(),
+            "git_dirty": git_dirty(),
             "host": platform.node(),
             "started": _now(),
             "resumes": [],
@@ -229,6 +247,7 @@ def write_config(config: TrainConfig, argv: Sequence[str], resumed_from: Checkpo
                 "num_timesteps": resumed_from.steps,
                 "versions": _versions(),
                 "git_commit": git_commit(),
+                "git_dirty": git_dirty(),
             }
         )
     path.write_text(yaml.safe_dump(doc, sort_keys=False))

@@ -176,6 +176,11 @@ def test_ppo_sigint_then_resume_loses_nothing(tmp_path: Path) -> None:
     assert doc["command"][:3] == ["python", "-m", "training.train"] and "--timesteps" in doc["command"]
     assert set(doc["versions"]) >= {"python", "stable_baselines3", "torch", "gymnasium", "numpy"}
     assert "git_commit" in doc and (doc["git_commit"] is None or len(doc["git_commit"]) == 40)
+    assert doc["git_dirty"] in (None, True, False)
+    if doc["git_commit"] is not None:
+        changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=Path(__file__).parent,
+                                 capture_output=True, text=True, check=True).stdout.strip()
+        assert doc["git_dirty"] is bool(changed)
     assert list((run_dir / "tb").glob("ppo_1/events.out.tfevents.*"))
 
 

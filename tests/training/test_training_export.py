@@ -82,7 +82,7 @@ def test_export_writes_a_loadable_entry(run_dir: Path, tmp_path: Path) -> None:
     assert meta["action_space"] == str(gym.make("Pendulum-v1").action_space)
     with np.load(run_dir / "eval" / "evaluations.npz") as data:
         assert meta["best_eval"]["mean_reward"] == pytest.approx(data["results"].mean(axis=1).max())
-    assert "git_commit" in meta and "torch" in meta["versions"]
+    assert "git_commit" in meta and "git_dirty" in meta and "torch" in meta["versions"]
     assert meta["eval_subjects"] is None  # Pendulum has no subjects
 
     assert zoo.available(tmp_path) == ["Pendulum-v1/ppo"]
