@@ -108,6 +108,14 @@ indentations below 30 mm (beyond any scan force: 1.5 N/mm × 30 mm = 45 N)."""
 _IMPEDANCE: Final = 0.05  # constant solimp d of the tissue contact (small: see _calibrate_tissue)
 
 
+def _cross3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.cross`` of two 3-vectors with the same IEEE operations, without its per-call axis handling
+    (two calls per sensor read, ~60 µs each in ``np.cross``)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _mj_quat(R: FloatArray) -> FloatArray:
     x, y, z, w = quat_from_matrix(R)
     return np.array([w, x, y, z])
@@ -321,6 +329,7 @@ class Scene:
         self.data = mujoco.MjData(model)
         self.robot = robot
         self.probe = probe
+        self._face_points: dict[int, FloatArray] = {}
         self.kin = kin
         self.heightmap = heightmap
         self.T_world_body = T_world_body
@@ -575,9 +584,9 @@ class Scene:
         f_env = -f_s - f_g
         r_site = np.array([0.0, 0.0, -self.probe.length])
         r_com = self.model.body_ipos[self._probe_body] - r_site
-        t_env_site = -t_s - np.cross(r_com, f_g)
+        t_env_site = -t_s - _cross3(r_com, f_g)
         # move the moment from the sensor site to the face centre
-        t_env = t_env_site - np.cross(-r_site, f_env)
+        t_env = t_env_site - _cross3(-r_site, f_env)
         w = np.concatenate([f_env, t_env])
         if rng is not None:
             w = w + rng.normal(0.0, 1.0, 6) * np.repeat(FT_NOISE_STD, 3)
@@ -608,7 +617,9 @@ class Scene:
 
     def probe_face_points(self, n: int = 64) -> FloatArray:
         """(n, 3) world points along the array on the probe face (element centres, for coupling)."""
-        p = face_points(self.probe, n)
+        p = self._face_points.get(n)
+        if p is None:  # fixed in the probe frame: computed once per n
+            p = self._face_points[n] = face_points(self.probe, n)
         T = self.T_world_probe()
         return p @ T[:3, :3].T + T[:3, 3]
 

@@ -194,3 +194,14 @@ def test_position_control_tracks_a_30hz_sweep_closely() -> None:
             errors.append(np.linalg.norm(scene.T_world_probe()[:3, 3] - T[:3, 3]))
     assert max(errors) < 1e-3  # the servos lag the 30 Hz targets by less than a millimetre
     assert scene.warnings() == {}
+
+
+def test_cross3_is_bit_identical_to_numpy_cross() -> None:
+    """The sensor read's scalar cross product rounds exactly as ``np.cross`` (trajectories stay identical)."""
+    from rus_gym.world.scene import _cross3
+
+    rng = np.random.default_rng(0)
+    for scale in (1e-6, 1.0, 1e6):
+        for _ in range(500):
+            a, b = rng.normal(size=3) * scale, rng.normal(size=3)
+            np.testing.assert_array_equal(_cross3(a, b), np.cross(a, b))
