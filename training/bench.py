@@ -1,6 +1,8 @@
 """Training throughput: ``training.<env id>.ppo_steps_per_s`` — PPO env steps per second of wall time with
 2 SubprocVecEnv workers, rollout collection and the PPO update included, with the env's shipped PPO
-hyperparameters (``training/hyperparams/ppo.yml``; obs mode: the env's default).
+hyperparameters (``training/hyperparams/ppo.yml``; obs mode: the env's default, all train subjects, so it
+includes building new subjects). ``training.RusCardiac-v0.features.ppo_steps_per_s``: the shipped agent's
+configuration (features, a small subject pool already built).
 
 Registered for Pendulum-v1 and, when ``import rus_gym`` has registered it, RusCardiac-v0.
 
@@ -14,6 +16,7 @@ Run: ``python -m rus_gym.bench --only training.``
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -30,12 +33,15 @@ from .envs import make_vec_env, obs_mode_of, split_env_kwargs, wrap_normalize
 N_WORKERS = 2
 
 
-def ppo_steps_per_s(env_id: str, n_workers: int = N_WORKERS, repeat: int = 3) -> Result:
+def ppo_steps_per_s(
+    env_id: str, n_workers: int = N_WORKERS, repeat: int = 3, env_kwargs: dict[str, Any] | None = None
+) -> Result:
     """Median env steps per second of ``PPO.learn`` over ``repeat`` rollout+update cycles."""
     torch.set_num_threads(1)
-    hp = load_hyperparams("ppo", env_id, obs_mode_of(env_id, {}))
+    kwargs = dict(env_kwargs or {})
+    hp = load_hyperparams("ppo", env_id, obs_mode_of(env_id, kwargs))
     venv = wrap_normalize(
-        make_vec_env(env_id, split_env_kwargs(env_id, {}, "train"), n_workers, seed=0, vec="subproc"),
+        make_vec_env(env_id, split_env_kwargs(env_id, kwargs, "train"), n_workers, seed=0, vec="subproc"),
         hp,
         training=True,
     )
@@ -97,3 +103,10 @@ def _register(env_id: str) -> Callable[[], Result]:
 for _env_id in ("Pendulum-v1", "RusCardiac-v0"):
     if _env_id in gym.registry:
         _register(_env_id)
+
+
+@register("training.RusCardiac-v0.features.ppo_steps_per_s", unit="1/s")
+def cardiac_features_ppo_steps_per_s() -> Result:
+    """PPO training env steps/s on RusCardiac-v0 as the shipped agent trained: features, 2 workers, train
+    subjects 0 and 1 (built during the warm-up cycle, as a run's subject pool is after its first episodes)."""
+    return ppo_steps_per_s("RusCardiac-v0", env_kwargs={"obs_mode": "features", "subjects": [0, 1]})
