@@ -33,7 +33,8 @@ offset (each divided by its limit); path progress in [0, 1]; the paper's law for
 steering increment and the admittance Δz, both expressed in action units — and the force error
 (F − F_ref)/F_ref; then a short memory, so that a memoryless policy can tell which way a tilt moved the
 image: the change of μ0 over the last step and over the last 5 steps, the change of both tilts over the
-last 5 steps (in units of ``max_tilt``) and the previous action (zeros at the start of a path).
+last 5 steps (in units of ``max_tilt``; both changes restart at each path) and the previous action
+(zeros after reset).
 ``obs_mode="dict"``: ``{"image": …, "features": …}``.
 
 ## Rewards
@@ -260,7 +261,6 @@ class CardiacEnv(RusEnv):
         self._tilt_out = 0.0
         self._depth = 0.0
         self._memory: list[tuple[float, float, float]] = []  # (μ0, tilt_in, tilt_out) of the last frames
-        self._last_action = np.zeros(3)
         self._adm.reset()
         sc = task.scene
         # the initial point: the probe placed on the planned pose at the nominal indentation F_ref / k
@@ -377,7 +377,6 @@ class CardiacEnv(RusEnv):
         a2 = self._prev_actions
         jerk = action - 2 * a2[1] + a2[0]
         self._prev_actions = np.stack([a2[1], action])
-        self._last_action = action.copy()
         w = self.w
         book.add("quality", w["quality"] * self._mu0)
         book.add("visibility", w["visibility"] * vis)
@@ -444,7 +443,7 @@ class CardiacEnv(RusEnv):
         f[39] = mem[-1][0] - mem[0][0]
         f[40] = (mem[-1][1] - mem[0][1]) / self.max_tilt
         f[41] = (mem[-1][2] - mem[0][2]) / self.max_tilt
-        f[42:45] = self._last_action
+        f[42:45] = self._prev_actions[1]  # the previous action (the jerk term's history)
         np.clip(f, FEATURE_LOW, FEATURE_HIGH, out=f)
         if self.obs_mode is ObsMode.FEATURES:
             return f
