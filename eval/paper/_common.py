@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from rus_gym.errors import check_choice
-from rus_gym.pipeline.cli import write_atomic  # one atomic text writer for the project's CLIs
+from rus_gym.files import git_state, write_atomic
 
-__all__ = ["RELATIONS", "Row", "git_commit", "markdown_table", "write_atomic", "write_results"]
+__all__ = ["RELATIONS", "Row", "markdown_table", "write_results"]
 
 RELATIONS = ("<=", ">=", "~")
 """How ``ours`` is compared with ``paper``: at most, at least, or about (within ``tolerance``, relative)."""
@@ -51,17 +50,6 @@ class Row:
         return d
 
 
-def git_commit(cwd: str | Path | None = None) -> str:
-    """The current commit hash (``"unknown"`` outside a git checkout); read-only."""
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
-
-
 def _fmt(v: float | None) -> str:
     if v is None or not math.isfinite(v):
         return "–"
@@ -91,7 +79,8 @@ def write_results(
 ) -> Path:
     """Write ``results.json`` ({"paper", "commit", "rows"} plus ``extra``) and ``results.md`` atomically."""
     out = Path(out_dir)
-    doc: dict[str, Any] = {"paper": paper, "commit": git_commit(), "rows": [r.as_json() for r in rows]}
+    commit = git_state()["commit"] or "unknown"
+    doc: dict[str, Any] = {"paper": paper, "commit": commit, "rows": [r.as_json() for r in rows]}
     if extra:
         doc.update({k: v for k, v in extra.items() if k not in doc})
     write_atomic(out / "results.json", json.dumps(doc, indent=1))

@@ -42,8 +42,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +52,7 @@ from numpy.typing import NDArray
 
 from eval.paper._common import Row, write_results
 from rus_gym.errors import DegenerateInputError, RusGymError, check_choice
+from rus_gym.files import write_atomic
 from rus_gym.geometry import apply, pose6_from_transform, rotz
 from rus_gym.pipeline import CameraAdjustResult, PlanParams, adjust_camera, deproject_keypoints, plan_cardiac
 
@@ -339,20 +338,6 @@ def isc_figure_png(with_isc: IscTrace, without_isc: IscTrace) -> bytes:
     return buf.getvalue()
 
 
-def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Binary sibling of :func:`rus_gym.pipeline.cli.write_atomic`: temporary file, then an atomic rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 @dataclass
 class _Rig:
     """Scene, cameras and detector of the experiment (world-frame poses)."""
@@ -554,7 +539,7 @@ def _isc_experiment(out_dir: Path, args: argparse.Namespace) -> _Part:
     }
     on, off = scans["isc_admittance"], scans["admittance"]
     rows = isc_rows(on, off)
-    _write_bytes_atomic(out_dir / ISC_FIGURE, isc_figure_png(on, off))
+    write_atomic(out_dir / ISC_FIGURE, isc_figure_png(on, off))
     k = isc_marker(on, off)
     setup = {
         "isc_seed": int(args.isc_seed),

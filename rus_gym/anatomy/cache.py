@@ -15,7 +15,6 @@ import functools
 import hashlib
 import json
 import os
-import tempfile
 import zlib
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,6 +25,7 @@ from numpy.typing import NDArray
 
 from rus_gym.anatomy.volume import LabelVolume
 from rus_gym.errors import CorruptFileError
+from rus_gym.files import write_atomic
 
 __all__ = [
     "CODE_VERSION",
@@ -96,18 +96,9 @@ def _digest(arrays: dict[str, NDArray[Any]]) -> str:
 
 def save_arrays(path: Path, arrays: dict[str, NDArray[Any]]) -> None:
     """Write ``arrays`` with their digest to ``path`` atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = dict(arrays)
     payload["__digest__"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **payload)  # type: ignore[arg-type]
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, lambda tmp: np.savez(tmp, **payload))  # type: ignore[arg-type]
 
 
 def load_arrays(path: Path) -> dict[str, NDArray[Any]]:

@@ -6,14 +6,13 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
-import tempfile
 import traceback
 from pathlib import Path
 from typing import Any
 
 from rus_gym.bench import Result, discover, registry
+from rus_gym.files import git_state, write_atomic
 
 
 def _cpu_name() -> str:
@@ -26,23 +25,12 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def _commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-            cwd=Path(__file__).resolve().parent, timeout=10,
-        )
-        return out.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def machine_info() -> dict[str, Any]:
     return {
         "cpu": _cpu_name(),
         "cores": os.cpu_count() or 1,
         "python": platform.python_version(),
-        "commit": _commit(),
+        "commit": git_state()["commit"] or "unknown",
     }
 
 
@@ -100,12 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     doc = {"machine": machine_info(), "results": rows}
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        # written whole or not at all
-        with tempfile.NamedTemporaryFile("w", dir=args.json.parent, delete=False, suffix=".tmp") as f:
-            json.dump(doc, f, indent=2)
-            tmp = f.name
-        os.replace(tmp, args.json)
+        write_atomic(args.json, json.dumps(doc, indent=2))  # written whole or not at all
         print(f"[bench] wrote {args.json}")
     if failures:
         print(f"[bench] failed: {', '.join(failures)}", file=sys.stderr)

@@ -17,9 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -27,8 +25,9 @@ from typing import Any
 import numpy as np
 
 from rus_gym.errors import CorruptFileError, RusGymError, check_choice
+from rus_gym.files import write_atomic
 
-__all__ = ["load_cloud", "load_keypoints", "load_view_priors", "main", "read_video_gray", "write_atomic"]
+__all__ = ["load_cloud", "load_keypoints", "load_view_priors", "main", "read_video_gray"]
 
 KEYPOINT_ALIASES = {
     "A": ("A", "left_shoulder"),
@@ -37,21 +36,6 @@ KEYPOINT_ALIASES = {
     "D": ("D", "right_hip"),
 }
 UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
-
-
-def write_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same directory and a rename."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def load_cloud(path: str | Path, units: str = "m") -> np.ndarray:
