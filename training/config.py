@@ -51,6 +51,7 @@ from stable_baselines3.common.utils import LinearSchedule
 from torch import nn, optim
 
 from policies.extractors import FEATURE_EXTRACTORS
+from rus_gym.cli_args import parse_env_kwargs
 from rus_gym.errors import UnknownNameError, check_choice
 
 __all__ = [
@@ -359,25 +360,6 @@ def load_hyperparams(
             entry["policy_kwargs"] = merged_pk
         where = f"{where} obs_modes.{obs_mode}"
     return Hyperparams.from_entry(algo, entry, where=where)
-
-
-def parse_env_kwargs(items: list[str] | None) -> dict[str, Any]:
-    """``["obs_mode:dict", "subjects:[1,2,3]"]`` → ``{"obs_mode": "dict", "subjects": [1, 2, 3]}``.
-
-    Each value is parsed as a YAML scalar or flow list/mapping (``yaml.safe_load``).
-    """
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, text = item.partition(":")
-        if not sep or not key.strip():
-            raise ValueError(
-                f"--env-kwargs item {item!r} is not valid; allowed: key:value, e.g. obs_mode:dict"
-            )
-        try:
-            out[key.strip()] = yaml.safe_load(text) if text.strip() else None
-        except yaml.YAMLError as e:
-            raise ValueError(f"--env-kwargs {key}: value {text!r} is not valid YAML: {e}") from e
-    return out
 
 
 _VEC_KINDS: Final[tuple[str, ...]] = ("subproc", "dummy")

@@ -1,0 +1,31 @@
+"""Command-line values shared by the suite's CLIs (``training.train``, ``eval.compare``)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import yaml
+
+__all__ = ["parse_env_kwargs"]
+
+
+def parse_env_kwargs(items: Sequence[str] | None) -> dict[str, Any]:
+    """``["obs_mode:dict", "subjects:[1,2,3]"]`` → ``{"obs_mode": "dict", "subjects": [1, 2, 3]}``.
+
+    Each value is read as YAML (a scalar or a flow list/mapping, ``yaml.safe_load``): ``3`` → int, ``0.5`` →
+    float, ``true`` → bool, ``[1, 2]`` → list, other text → str; only the first ``:`` splits, so
+    ``url:x:y`` → ``{"url": "x:y"}``. An empty value (``key:``) is YAML's null, ``None``, which gives the env
+    that argument's default where the env treats ``None`` so.
+    """
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, text = item.partition(":")
+        if not sep or not key.strip():
+            raise ValueError(f"--env-kwargs item {item!r} is malformed; allowed: key:value, e.g. obs_mode:dict")
+        try:
+            out[key.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            why = " ".join(str(getattr(e, "problem", None) or e).split())  # one line: the CLIs print it as is
+            raise ValueError(f"--env-kwargs {key.strip()}: value {text!r} is not valid YAML ({why})") from e
+    return out
