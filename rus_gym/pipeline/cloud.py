@@ -27,7 +27,8 @@ iterations at 0.99 confidence, ICP distance 2 voxels (10 mm).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -254,7 +255,26 @@ def register_views(
     voxel, feature_voxel = prep.voxel, prep.feature_voxel
     src = to_cloud(source, "source")
     T0 = np.eye(4) if prior is None else as_transform(prior, "prior")
-    o3d.utility.random.seed(int(seed))
+    with single_threaded_open3d():
+        return _register(src, prep, T0, voxel, feature_voxel, max_prior_angle, int(seed), icp)
+
+
+@contextlib.contextmanager
+def single_threaded_open3d() -> Iterator[None]:
+    """Run open3d on one thread inside the block: its parallel RANSAC draws its samples in thread order, so
+    with several threads the same seed gives a different registration from run to run. One thread makes a
+    plan bit-reproducible for a given input (the registration costs about twice as long)."""
+    before = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(before)
+
+
+def _register(src: o3d.geometry.PointCloud, prep: RegistrationTarget, T0: NDArray[np.float64], voxel: float,
+              feature_voxel: float, max_prior_angle: float, seed: int, icp: str) -> Registration:
+    o3d.utility.random.seed(seed)
     reg = o3d.pipelines.registration
     sd, sf = _fpfh(src, feature_voxel)
     td, tf = prep.down, prep.features
