@@ -25,6 +25,10 @@ episodes pair across policies by ``(subject, seed)``. ``DIR`` receives
 The directory is written atomically (:func:`eval.report.atomic_directory`): a run that fails or is
 interrupted leaves no partial report.
 
+A subject that cannot be set up (:class:`rus_gym.errors.SubjectSetupError` at reset, e.g. its plan fails) is
+skipped for every policy: the report covers the others and lists it (``failed_subjects`` in results.json,
+with its error), and the command exits with status 3 after writing the report.
+
 Policy specs (:func:`resolve_policy`): a baseline name (``isc_admittance``, ``admittance``, ``none``,
 ``random`` → ``policies.baselines.make_baseline(name, env, seed)``), ``zoo:ALGO`` (→
 ``policies.load(f"{env_id}/{algo}")``, i.e. ``policies.zoo.load``), a path to an SB3 ``.zip``
@@ -42,7 +46,6 @@ import datetime as _dt
 import importlib
 import json
 import math
-import subprocess
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -51,7 +54,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import yaml
 from tqdm import tqdm
 
 from eval import report as rp
@@ -66,12 +68,17 @@ from eval.rollout import (
     rollout,
 )
 from eval.stats import DEFAULT_RESAMPLES, bootstrap_difference, bootstrap_mean, mean_or_none
-from rus_gym.errors import UnknownNameError, check_choice
+from rus_gym.cli_args import parse_env_kwargs
+from rus_gym.errors import RusGymError, SubjectSetupError, UnknownNameError, check_choice
+from rus_gym.files import git_state
 
 SCHEMA_VERSION = 1
 BASELINE_NAMES: tuple[str, ...] = ("isc_admittance", "admittance", "none", "random")
 SPLIT_NAMES: tuple[str, ...] = ("train", "val", "test")
 BOOTSTRAP_SEED = 0
+EXIT_FAILED_SUBJECTS = 3
+"""Exit status of ``python -m eval.compare`` when the report was written but some subjects could not be set up."""
+
 # Metrics that get their own per-subject table, when the env reports them.
 PER_SUBJECT_METRICS: tuple[str, ...] = (
     "return",
@@ -217,22 +224,6 @@ def parse_policies(arg: str) -> list[str]:
 # --------------------------------------------------------------------------------------------- arguments
 
 
-def parse_env_kwargs(items: Sequence[str]) -> dict[str, Any]:
-    """``["k:v", …]`` → ``{k: v}``, each ``v`` read as YAML (``3``, ``0.5``, ``true``, ``[1, 2]``, text)."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition(":")
-        if not sep or not key.strip():
-            raise ValueError(
-                f"env-kwargs item {item!r} is malformed; allowed: key:value (e.g. max_force:5.0)"
-            )
-        try:
-            out[key.strip()] = yaml.safe_load(value) if value.strip() else ""
-        except yaml.YAMLError as exc:
-            raise ValueError(f"env-kwargs item {item!r}: value is not valid YAML ({exc})") from exc
-    return out
-
-
 def _split_ids(split: str) -> list[int | str] | None:
     """Subject ids of a named split from rus_gym, or None when rus_gym does not provide splits (yet).
 
@@ -270,29 +261,6 @@ def resolve_subjects(arg: str, limit: int | None = None) -> list[int | str] | st
             f"subjects={arg!r} is an empty split; allowed: a split with subjects or explicit ids"
         )
     return ids[: int(limit)] if limit is not None else ids
-
-
-def git_commit() -> dict[str, Any]:
-    """``{"commit": sha | None, "dirty": bool | None}`` of the source tree this module lives in."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        sha = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-        status = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=30,
-            check=True,
-        ).stdout
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-    return {"commit": sha or None, "dirty": bool(status.strip())}
 
 
 # --------------------------------------------------------------------------------------------- results
@@ -391,8 +359,10 @@ def build_results(
     baseline: str,
     episodes: Mapping[str, Sequence[Episode]],
     n_resamples: int = DEFAULT_RESAMPLES,
+    failed_subjects: Mapping[int | str, str] | None = None,
 ) -> dict[str, Any]:
-    """The whole results.json document (strict JSON types)."""
+    """The whole results.json document (strict JSON types). ``subjects`` are those evaluated;
+    ``failed_subjects`` (id → error) those that could not be set up."""
     import rus_gym
 
     spec = gym.spec(env_id)
@@ -409,9 +379,10 @@ def build_results(
         },
         "subjects_arg": subjects_arg,
         "subjects": list(subjects),
+        "failed_subjects": [{"subject": k, "error": v} for k, v in (failed_subjects or {}).items()],
         "seed": seed,
         "seeds": list(seeds),
-        **git_commit(),
+        **git_state(),
         "baseline": baseline,
         "policies": [{"name": n, "spec": s} for n, s in specs.items()],
         "bootstrap": {"n_resamples": n_resamples, "seed": BOOTSTRAP_SEED, "confidence": 0.95},
@@ -505,6 +476,11 @@ def _run_table(results: Mapping[str, Any]) -> rp.Table:
         ["env kwargs", json.dumps(env["kwargs"], sort_keys=True) if env["kwargs"] else "none"],
         ["subjects", _subjects_text(results["subjects_arg"], results["subjects"])],
         ["seeds", ", ".join(map(str, results["seeds"]))],
+        *(
+            [["subjects that could not be set up", ", ".join(str(f["subject"]) for f in results["failed_subjects"])]]
+            if results.get("failed_subjects")
+            else []
+        ),
         ["policies", ", ".join(f"{p['name']} ({p['spec']})" for p in results["policies"])],
         ["baseline", results["baseline"]],
         ["commit", commit],
@@ -637,6 +613,17 @@ def build_report(
     env = results["env"]
     rep = rp.Report(f"{env['id']}: {', '.join(p['name'] for p in results['policies'])}")
     rep.add(_run_table(results))
+    failed = results.get("failed_subjects") or []
+    if failed:
+        rep.add(
+            rp.Heading("Subjects that could not be set up"),
+            rp.Table(
+                ["subject", "error"],
+                [[str(f["subject"]), f["error"]] for f in failed],
+                caption="Skipped for every policy; the summary covers the other subjects",
+                numeric=False,
+            ),
+        )
     rep.add(rp.Heading("Summary"), summary_table(results))
     diff = difference_table(results)
     if diff is not None:
@@ -655,7 +642,7 @@ def build_report(
 
 
 def _body_surface(factory: EnvFactory, plan: EpisodePlan) -> np.ndarray | None:
-    subject, seed = next(iter(plan))
+    subject, seed = next((s, e) for s, e in plan if s is None or s not in factory.failed)
     env, options = factory.env_for(subject)
     fn = getattr(env.unwrapped, "body_surface_points", None)
     if not callable(fn):
@@ -731,12 +718,16 @@ def evaluate(
                     max_steps=max_steps,
                     on_episode=lambda _ep: bar.update(1),
                 )
+        failed = dict(factory.failed)
+        if not any(all_episodes.values()):
+            raise SubjectSetupError("(all)", RuntimeError(f"no subject of the evaluation could be set up: {failed}"))
         surface = _body_surface(factory, plan)
     results = build_results(
         env_id=env_id,
         env_kwargs=dict(env_kwargs or {}),
         subjects_arg=subjects,
-        subjects=plan.subjects,
+        subjects=[s for s in plan.subjects if s is None or s not in failed],
+        failed_subjects=failed,
         seeds=seeds,
         seed=seed,
         specs={n: p if isinstance(p, str) else f"<{type(p).__name__} object>" for n, p in table.items()},
@@ -860,7 +851,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted: no report written", file=sys.stderr)
         return 130
-    except (UnknownNameError, FileExistsError, FileNotFoundError) as exc:
+    except (RusGymError, ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
+        # errors found after parsing end as argument errors do: one line, no traceback, nothing written
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
@@ -868,6 +860,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"Report: {html_path.resolve()}\n  markdown: {(out / 'report.md').resolve()}\n"
         f"  data: {(out / 'results.json').resolve()}"
     )
+    failed = json.loads((out / "results.json").read_text())["failed_subjects"]
+    if failed:
+        for f in failed:
+            print(f"error: subject {f['subject']} could not be set up: {f['error']}", file=sys.stderr)
+        print(f"{len(failed)} subject(s) could not be set up; the report covers the others", file=sys.stderr)
+        return EXIT_FAILED_SUBJECTS
     return 0
 
 

@@ -28,6 +28,8 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from rus_gym.errors import SubjectSetupError
+
 # Per-step scalar signals kept as traces for the plots (all episodes).
 TRACE_KEYS: tuple[str, ...] = (
     "progress",
@@ -319,6 +321,8 @@ class EnvFactory:
         self.takes_subjects: bool | None = None if subjects is not None else False
         self.takes_subject_option: bool | None = None
         self._envs: dict[Any, gym.Env] = {}
+        self.failed: dict[int | str, str] = {}
+        """Subjects that could not be set up (id → error), found by :func:`rollout`; skipped from then on."""
 
     def _make(self, subjects: Sequence[int | str] | str | None) -> gym.Env:
         kwargs = dict(self.env_kwargs)
@@ -372,6 +376,8 @@ class EnvFactory:
         """Whether ``reset(options={"subject": subject})`` is accepted and (if reported) obeyed."""
         try:
             _, info = env.reset(seed=0, options={"subject": subject})
+        except SubjectSetupError as exc:  # the env tried to build the subject it was asked for: obeyed
+            return str(exc.subject) == str(subject)
         except (TypeError, KeyError, ValueError):
             return False
         reported = info.get("subject") if isinstance(info, Mapping) else None
@@ -423,25 +429,39 @@ def rollout(
     policy_name: str,
     n_frames: int = DEFAULT_FRAMES,
     max_steps: int = DEFAULT_MAX_STEPS,
-    on_episode: Callable[[Episode], None] | None = None,
+    on_episode: Callable[[Episode | None], None] | None = None,
 ) -> list[Episode]:
     """Run ``policy`` on every (subject, seed) of ``plan``; frames only for the first episode.
 
-    ``on_episode`` is called after each episode (the progress bar).
+    A subject that cannot be set up (:class:`~rus_gym.errors.SubjectSetupError` at reset) is recorded in
+    ``factory.failed`` and skipped, for this policy and every later one. ``on_episode`` is called after each
+    episode and for each skipped one with ``None`` (the progress bar).
     """
     episodes: list[Episode] = []
-    for i, (subject, seed) in enumerate(plan):
-        env, options = factory.env_for(subject)
-        ep = run_episode(
-            env,
-            policy,
-            policy_name=policy_name,
-            seed=seed,
-            subject=subject,
-            reset_options=options,
-            n_frames=n_frames if i == 0 else 0,
-            max_steps=max_steps,
-        )
+    for subject, seed in plan:
+        if subject is not None and subject in factory.failed:
+            if on_episode is not None:
+                on_episode(None)
+            continue
+        try:
+            env, options = factory.env_for(subject)
+            ep = run_episode(
+                env,
+                policy,
+                policy_name=policy_name,
+                seed=seed,
+                subject=subject,
+                reset_options=options,
+                n_frames=n_frames if not episodes else 0,
+                max_steps=max_steps,
+            )
+        except SubjectSetupError as exc:
+            if subject is None or str(exc.subject) != str(subject):
+                raise  # not the subject this episode asked for: a fault of the env, not of a subject
+            factory.failed[subject] = str(exc.cause)
+            if on_episode is not None:
+                on_episode(None)
+            continue
         episodes.append(ep)
         if on_episode is not None:
             on_episode(ep)

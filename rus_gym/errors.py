@@ -38,6 +38,23 @@ class DegenerateInputError(RusGymError, ValueError):
     """Input of the right type but unusable: an empty or collinear cloud, a singular plane fit, …"""
 
 
+class SubjectSetupError(RusGymError, RuntimeError):
+    """A subject whose task (scene, simulator, scripted plan) cannot be built; ``cause`` says why.
+
+    Not a ``ValueError``: the subject id itself is valid, the failure lies in what the subject's body does
+    to the paper's pipeline (e.g. no camera pose sees its keypoints).
+    """
+
+    def __init__(self, subject: int | str, cause: BaseException):
+        self.subject = subject
+        self.cause = cause
+        super().__init__(f"subject {subject} cannot be set up: {type(cause).__name__}: {cause}")
+
+
+class SubjectSkippedWarning(UserWarning):
+    """An env drew a subject that cannot be set up and drew another in its place."""
+
+
 def check_choice(argument: str, value: Any, allowed: Iterable[str]) -> str:
     """Return ``value`` if it is one of ``allowed``, else raise :class:`UnknownNameError` with suggestions."""
     allowed = list(allowed)

@@ -10,9 +10,9 @@ complete.
 
 from __future__ import annotations
 
-import os
 import re
 import signal
+import sys
 import types
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +25,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from tqdm import tqdm
 
 from rus_gym.errors import CorruptFileError
+from rus_gym.files import write_atomic
 
 __all__ = [
     "Checkpoint",
@@ -32,6 +33,7 @@ __all__ = [
     "PeriodicCheckpoint",
     "ResumableEvalCallback",
     "SaveVecNormalize",
+    "SkippedSubjects",
     "StopOnSignal",
     "TqdmProgress",
     "latest_checkpoint",
@@ -52,13 +54,6 @@ class Checkpoint:
     vecnormalize: Path | None
 
 
-def _atomic(path: Path, write: Any) -> None:
-    # The temporary name keeps the final suffix: SB3 appends ".zip"/".pkl" to names without it.
-    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def save_checkpoint(model: BaseAlgorithm, directory: str | Path) -> Checkpoint:
     """Save model, replay buffer (off-policy) and VecNormalize statistics (if any), named by
     ``model.num_timesteps``.
@@ -72,13 +67,13 @@ def save_checkpoint(model: BaseAlgorithm, directory: str | Path) -> Checkpoint:
     buffer_path = vecnorm_path = None
     if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
         buffer_path = directory / f"{PREFIX}_replay_buffer_{steps}_steps.pkl"
-        _atomic(buffer_path, model.save_replay_buffer)
+        write_atomic(buffer_path, model.save_replay_buffer)
     vecnorm = model.get_vec_normalize_env()
     if vecnorm is not None:
         vecnorm_path = directory / f"{PREFIX}_vecnormalize_{steps}_steps.pkl"
-        _atomic(vecnorm_path, lambda p: vecnorm.save(str(p)))
+        write_atomic(vecnorm_path, lambda p: vecnorm.save(str(p)))
     model_path = directory / f"{PREFIX}_{steps}_steps.zip"
-    _atomic(model_path, model.save)
+    write_atomic(model_path, model.save)
     if buffer_path is not None:
         for old in directory.glob(f"{PREFIX}_replay_buffer_*_steps.pkl"):
             if old != buffer_path:
@@ -268,7 +263,7 @@ class SaveVecNormalize(BaseCallback):
     def _on_step(self) -> bool:
         vecnorm = self.model.get_vec_normalize_env()
         if vecnorm is not None:
-            _atomic(self.path, lambda p: vecnorm.save(str(p)))
+            write_atomic(self.path, lambda p: vecnorm.save(str(p)))
         return True
 
 
@@ -300,3 +295,43 @@ class TqdmProgress(BaseCallback):
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+
+
+class SkippedSubjects(BaseCallback):
+    """Counts the subjects the training envs skipped because they could not be set up.
+
+    A RUS env that draws such a subject warns and draws another (``failed_subjects`` of
+    :class:`rus_gym.envs.base.RusEnv`); after each rollout this reads that record from every worker, prints one
+    warning line per newly skipped subject and logs the count as ``train/subjects_skipped`` (TensorBoard).
+    ``failed`` (id → error) goes into ``status.json``. Envs without the record are ignored.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.failed: dict[int, str] = {}
+        self._available = True
+
+    def collect(self) -> None:
+        """Merge the workers' records (also called once more at the end of training)."""
+        env = getattr(self, "training_env", None)  # set by init_callback, i.e. once learning started
+        if not self._available or env is None:
+            return
+        # ask first: a SubprocVecEnv worker asked for an attribute its env lacks dies of the AttributeError
+        if not env.has_attr("failed_subjects"):
+            self._available = False
+            return
+        records = env.get_attr("failed_subjects")
+        for record in records:
+            for sid, error in dict(record).items():
+                if int(sid) not in self.failed:
+                    self.failed[int(sid)] = str(error)
+                    print(f"warning: training skipped subject {sid}, which cannot be set up: {error}",
+                          file=sys.stderr)
+        if getattr(self.model, "_logger", None) is not None:  # the logger exists once learn() has started
+            self.logger.record("train/subjects_skipped", len(self.failed))
+
+    def _on_rollout_end(self) -> None:
+        self.collect()
+
+    def _on_step(self) -> bool:
+        return True

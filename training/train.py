@@ -10,7 +10,9 @@ The run directory ``DIR`` holds
 
 - ``config.yaml`` — the exact configuration (:class:`training.config.TrainConfig`), the command, the
   package versions, the git commit, and one line per resume;
-- ``status.json`` — timesteps reached, cumulative training time, whether finished or interrupted;
+- ``status.json`` — timesteps reached, cumulative training time, whether finished or interrupted, and the
+  subjects skipped because they could not be set up (id → error; also ``train/subjects_skipped`` in TensorBoard
+  and a warning line each);
 - ``checkpoints/`` — periodic and on-signal checkpoints (model, replay buffer, VecNormalize stats);
 - ``best_model.zip`` (+ ``best_vecnormalize.pkl``) and ``eval/evaluations.npz`` — the periodic
   evaluation on the ``val`` subjects;
@@ -30,13 +32,11 @@ import datetime as dt
 import json
 import platform
 import signal
-import subprocess
 import sys
 import time
 import warnings
 from collections.abc import Sequence
 from dataclasses import replace
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +46,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv
 
 from rus_gym.errors import RusGymError, check_choice
+from rus_gym.files import provenance
 
 from .callbacks import (
     Checkpoint,
@@ -53,6 +54,7 @@ from .callbacks import (
     PeriodicCheckpoint,
     ResumableEvalCallback,
     SaveVecNormalize,
+    SkippedSubjects,
     StopOnSignal,
     TqdmProgress,
     latest_checkpoint,
@@ -174,47 +176,10 @@ def read_config(run_dir: str | Path) -> TrainConfig:
     return TrainConfig.from_dict(yaml.safe_load(path.read_text())["config"])
 
 
-def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for name in _VERSION_PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
-def git_commit() -> str | None:
-    """HEAD of the repository holding this file (``None`` outside a git checkout)."""
-    try:
-        res = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return res.stdout.strip() or None
-
-
-def git_dirty() -> bool | None:
-    """Whether tracked files differ from HEAD (the run's code is then not exactly :func:`git_commit`);
-    ``None`` outside a git checkout."""
-    try:
-        res = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return bool(res.stdout.strip()) if res.returncode == 0 else None
+def _provenance() -> dict[str, Any]:
+    """``versions``, ``git_commit``, ``git_dirty`` of config.yaml, from :func:`rus_gym.files.provenance`."""
+    p = provenance(_VERSION_PACKAGES)
+    return {"versions": p["versions"], "git_commit": p["commit"], "git_dirty": p["dirty"]}
 
 
 def _now() -> str:
@@ -229,9 +194,7 @@ def write_config(config: TrainConfig, argv: Sequence[str], resumed_from: Checkpo
         doc: dict[str, Any] = {
             "config": config.to_dict(),
             "command": command,
-            "versions": _versions(),
-            "git_commit": git_commit(),
-            "git_dirty": git_dirty(),
+            **_provenance(),
             "host": platform.node(),
             "started": _now(),
             "resumes": [],
@@ -245,9 +208,7 @@ def write_config(config: TrainConfig, argv: Sequence[str], resumed_from: Checkpo
                 "command": command,
                 "checkpoint": resumed_from.model.name,
                 "num_timesteps": resumed_from.steps,
-                "versions": _versions(),
-                "git_commit": git_commit(),
-                "git_dirty": git_dirty(),
+                **_provenance(),
             }
         )
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
@@ -329,13 +290,20 @@ class _FirstFalseStops(CallbackList):
 
 
 def build_callbacks(
-    config: TrainConfig, model: BaseAlgorithm, eval_env: VecEnv | None, stop: GracefulStop, progress: bool
+    config: TrainConfig,
+    model: BaseAlgorithm,
+    eval_env: VecEnv | None,
+    stop: GracefulStop,
+    progress: bool,
+    skipped: SkippedSubjects | None = None,
 ) -> tuple[CallbackList, StopOnSignal]:
-    """Stop-on-signal, progress bar, periodic checkpoints and evaluation, aligned to ``model.num_timesteps``
-    (a resumed run keeps the same checkpoint and evaluation schedule)."""
+    """Stop-on-signal, progress bar, skipped-subject log, periodic checkpoints and evaluation, aligned to
+    ``model.num_timesteps`` (a resumed run keeps the same checkpoint and evaluation schedule)."""
     out = Path(config.out)
     stopper = StopOnSignal(stop)
     callbacks: list[BaseCallback] = [stopper, TqdmProgress(config.timesteps, disable=not progress)]
+    if skipped is not None:
+        callbacks.append(skipped)
     if config.checkpoint_freq > 0:
         callbacks.append(
             PeriodicCheckpoint(max(config.checkpoint_freq // config.n_envs, 1), out / "checkpoints")
@@ -377,15 +345,27 @@ def learn(model: BaseAlgorithm, config: TrainConfig, callbacks: CallbackList, re
     return time.perf_counter() - t0
 
 
-def finish(model: BaseAlgorithm, config: TrainConfig, elapsed: float, signum: int | None) -> int:
-    """Save the checkpoint (and, when training completed, the final model) and ``status.json``;
-    returns the exit status."""
+def finish(
+    model: BaseAlgorithm,
+    config: TrainConfig,
+    elapsed: float,
+    signum: int | None,
+    skipped: SkippedSubjects | None = None,
+) -> int:
+    """Save the checkpoint (and, when training completed, the final model) and ``status.json`` (with the
+    subjects skipped because they could not be set up); returns the exit status."""
     out = Path(config.out)
     saved = save_checkpoint(model, out / "checkpoints")
+    previous = _read_status(out)
+    failed = {str(k): v for k, v in previous.get("subjects_skipped", {}).items()}
+    if skipped is not None:
+        skipped.collect()
+        failed.update({str(k): v for k, v in skipped.failed.items()})
     fields: dict[str, Any] = {
         "num_timesteps": saved.steps,
         "target_timesteps": config.timesteps,
-        "train_time_s": float(_read_status(out)["train_time_s"]) + elapsed,
+        "train_time_s": float(previous["train_time_s"]) + elapsed,
+        "subjects_skipped": failed,
     }
     if signum is not None:
         name = signal.Signals(signum).name
@@ -413,11 +393,12 @@ def train(
     train_env, eval_env = build_envs(config, checkpoint)
     try:
         model = build_model(config, train_env, checkpoint)
-        callbacks, stopper = build_callbacks(config, model, eval_env, stop, progress)
+        skipped = SkippedSubjects()
+        callbacks, stopper = build_callbacks(config, model, eval_env, stop, progress, skipped)
         elapsed = learn(model, config, callbacks, resume) if not stop.requested else 0.0
         if stop.requested and stopper.started:
             model.num_timesteps = stopper.learned_timesteps  # drop a cut-short on-policy rollout
-        return finish(model, config, elapsed, stop.signum)
+        return finish(model, config, elapsed, stop.signum, skipped)
     finally:
         train_env.close()
         if eval_env is not None:

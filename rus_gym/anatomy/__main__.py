@@ -1,8 +1,10 @@
-"""Command line: ``python -m rus_gym.anatomy show ID|PHANTOM --out fig.png`` and ``… params ID``.
+"""Command line: ``python -m rus_gym.anatomy show ID|PHANTOM --out fig.png``, ``… params ID`` and ``… check``.
 
 ``show`` draws the skin height map with the keypoints and label slices through the heart, liver and
 kidneys (phantoms: through the block); ``params`` prints a subject's parameters (lengths in mm, angles
-in degrees, as the CLI edge of the project requires).
+in degrees, as the CLI edge of the project requires); ``check --split {train,val,test,all} [--env ID]``
+builds and plans every subject of a split for each env (:mod:`rus_gym.envs.check`), writes a JSON summary
+and exits with status 1 when any subject fails.
 """
 
 from __future__ import annotations
@@ -36,8 +38,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     sh.add_argument("--dpi", type=int, default=110)
     pp = sub.add_parser("params", help="print the drawn parameters of a subject id")
     pp.add_argument("subject", type=int)
+    ck = sub.add_parser("check", help="build and plan every subject of a split for each env (JSON summary)")
+    ck.add_argument("--split", default="all", help="train, val, test or all (default: all)")
+    ck.add_argument("--subjects", default=None, help="explicit ids 1,2,3 instead of a split")
+    ck.add_argument("--env", action="append", default=None, metavar="ID",
+                    help="env id (repeatable; default: every env of the suite that plans per subject)")
+    ck.add_argument("--sample", type=int, default=None, help="check K subjects spread evenly over the split")
+    ck.add_argument("--workers", type=int, default=None, help="worker processes (default: the machine's cores)")
+    ck.add_argument("--out", default=None, help="JSON summary path (default: check_<split>.json)")
+    ck.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     try:
+        if args.cmd == "check":
+            return _check(args)
         if args.cmd == "show":
             from rus_gym.anatomy.views import render_subject
 
@@ -56,6 +69,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    # the check needs the envs, a layer above anatomy: imported here, at the command line's edge only
+    from rus_gym.envs.check import print_summary, run_check
+
+    ids = [int(x) for x in args.subjects.split(",") if x.strip()] if args.subjects else None
+    out = args.out or f"check_{args.split if ids is None else 'subjects'}.json"
+    doc = run_check(args.split, args.env, subjects=ids, sample=args.sample, workers=args.workers, out=out,
+                    progress=not args.no_progress)
+    print_summary(doc)
+    print(f"wrote {out}")
+    return 1 if doc["n_failed"] else 0
 
 
 if __name__ == "__main__":

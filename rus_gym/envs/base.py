@@ -4,7 +4,10 @@ One concrete environment per paper derives from :class:`RusEnv` (two levels: ``g
 ``RusEnv`` → e.g. ``CardiacEnv``). ``RusEnv`` owns what every scanning task has in common:
 
 * subjects drawn from a split (``"train" | "val" | "test"``) or an explicit id list, with the env's
-  ``np_random``; ``reset(options={"subject": id})`` fixes one;
+  ``np_random``; ``reset(options={"subject": id})`` fixes one. A subject whose task cannot be built raises
+  :class:`~rus_gym.errors.SubjectSetupError` when it was asked for; when it was drawn, the env warns
+  (:class:`~rus_gym.errors.SubjectSkippedWarning`), records it in ``failed_subjects`` and draws another from
+  the rest (``info["subjects_skipped"]`` after reset counts them), so that a training run survives it;
 * the per-subject task (scene, simulator, scripted plan) built once and cached per process
   (:meth:`_build_task` of the subclass);
 * action validation (shape, NaN/inf → :class:`ValueError`; out-of-bound values clipped and counted);
@@ -21,6 +24,7 @@ that one is rendered (lazy evaluation — the other would be overwritten before 
 from __future__ import annotations
 
 import math
+import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
 from enum import Enum, StrEnum
@@ -31,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rus_gym.envs import _threads
-from rus_gym.errors import UnknownNameError, check_choice
+from rus_gym.errors import SubjectSetupError, SubjectSkippedWarning, UnknownNameError, check_choice
 
 CONTROL_HZ = 30.0
 FORCE_HZ = 200.0
@@ -183,6 +187,8 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         self._tasks: TaskCache[Any] = TaskCache(task_cache_size)
         self.task: Any = None
         self.subject_id: int | None = None
+        self.failed_subjects: dict[int, str] = {}
+        """Subjects drawn at reset whose task could not be built (id → error), skipped from then on."""
         self._no_contact_s = 0.0
         self._clipped_total = 0
         self.dt = 1.0 / CONTROL_HZ
@@ -213,13 +219,9 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
                 raise ValueError(
                     f"options['subject']={sid} is not one of this env's subjects; allowed: {self.subject_ids[:20]}"
                     + (" …" if len(self.subject_ids) > 20 else ""))
+            task = self._task_for(sid)
         else:
-            sid = int(self.subject_ids[int(self.np_random.integers(len(self.subject_ids)))])
-        task = self._tasks.get(sid)
-        if task is None:
-            task = self._build_task(sid)
-            self._tasks.put(sid, task)
-            _threads.refresh()  # building may have loaded scipy's or numba's BLAS
+            sid, task = self._draw_task()
         self.task = task
         self.subject_id = sid
         self._no_contact_s = 0.0
@@ -227,7 +229,39 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         with _threads.single_blas():
             info = self._reset_task(options)
             info["subject"] = sid
+            info["subjects_skipped"] = len(self.failed_subjects)
             return self._observe(), info
+
+    def _task_for(self, sid: int) -> Any:
+        """The task of subject ``sid``, built on first use; :class:`SubjectSetupError` if it cannot be."""
+        task = self._tasks.get(sid)
+        if task is None:
+            try:
+                task = self._build_task(sid)
+            except Exception as exc:  # whatever the subject does to the pipeline, name the subject
+                raise SubjectSetupError(sid, exc) from exc
+            finally:
+                _threads.refresh()  # building may have loaded scipy's or numba's BLAS
+            self._tasks.put(sid, task)
+        return task
+
+    def _draw_task(self) -> tuple[int, Any]:
+        """A subject drawn with ``np_random`` and its task; subjects that cannot be set up are skipped."""
+        while True:
+            pool = self.subject_ids
+            if self.failed_subjects:
+                pool = [s for s in pool if s not in self.failed_subjects]
+                if not pool:
+                    raise SubjectSetupError(
+                        "(all)", RuntimeError(f"none of the env's {len(self.subject_ids)} subjects can be set up; "
+                                              f"failures: {self.failed_subjects}"))
+            sid = int(pool[int(self.np_random.integers(len(pool)))])
+            try:
+                return sid, self._task_for(sid)
+            except SubjectSetupError as exc:
+                self.failed_subjects[sid] = str(exc.cause)
+                warnings.warn(f"{exc}; skipped, drawing another subject ({len(self.failed_subjects)} skipped "
+                              "so far)", SubjectSkippedWarning, stacklevel=3)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self.task is None:

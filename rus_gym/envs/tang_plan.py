@@ -22,23 +22,37 @@ default: its 59° vertical field sees shoulders and hips at Tang's 670 mm, the K
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from rus_gym.errors import DegenerateInputError
 from rus_gym.geometry import apply, rotx, roty, rotz, transform
 from rus_gym.pipeline.camera_adjust import (
     CAMERA_DISTANCE,
     CameraAdjustResult,
+    KeypointsNotSeenError,
     adjust_camera,
     deproject_keypoints,
 )
 from rus_gym.pipeline.tang import CardiacPlan, PlanParams, plan_cardiac
 from rus_gym.world.camera import RGBDCamera
+from rus_gym.world.controllers import ik_dls
 from rus_gym.world.keypoints import KeypointDetector
 from rus_gym.world.scene import Scene
+
+PLAN_VIEWS = 3
+"""RGB-D views of the multi-view chain (2.2.2): the adjusted pose and two tilted towards head and feet."""
+PLAN_VIEW_TILT = float(np.deg2rad(12.0))
+"""Tilt of the extra views about the camera's X axis (rad)."""
+
+
+def default_plan_params() -> PlanParams:
+    """Tang 3.2 scans eight paths over the ROI (d − c of the 20 mm probe alone would give 5–6 here)."""
+    return PlanParams(n_paths=8)
+
 
 TANG_KEYPOINTS = (5, 6, 11, 12)
 """COCO indices of Tang's A (left shoulder), B (right shoulder), C (left hip), D (right hip)."""
@@ -77,26 +91,51 @@ def scene_keypoints(scene: Scene) -> NDArray[np.float64]:
     return np.asarray(scene.keypoints, dtype=np.float64)
 
 
+MIN_CONFIDENCE = 0.5
+"""Detections below this confidence count as not seen: the detector model gives visible landmarks 0.75–0.98
+and occluded ones 0.05–0.4, and an occluded landmark lifted with the depth image lands on the occluder."""
+
+
 def detect_abcd(scene: Scene, camera: RGBDCamera, detector: KeypointDetector, T_world_camera: NDArray[np.float64],
-                rng: np.random.Generator) -> tuple[NDArray[np.float64], NDArray[np.float32], NDArray[np.uint8]]:
-    """Capture from ``T_world_camera``, detect the keypoints, lift A, B, C, D to world points (4×3)."""
+                rng: np.random.Generator, min_confidence: float = MIN_CONFIDENCE
+                ) -> tuple[NDArray[np.float64], NDArray[np.float32], NDArray[np.uint8]]:
+    """Capture from ``T_world_camera``, detect the keypoints, lift A, B, C, D to world points (4×3).
+
+    A keypoint out of view, below ``min_confidence`` or without valid depth around it is a NaN row (for the
+    view search of :func:`rus_gym.pipeline.adjust_camera`).
+    """
     depth, rgb = camera.capture(scene, T_world_camera, rng)
     kp_world = apply(scene.T_world_body, scene_keypoints(scene))
     px, conf = detector.detect(kp_world, T_world_camera, camera.K, depth)
-    sel = list(TANG_KEYPOINTS)
-    if not np.all(np.isfinite(px[sel])):
-        missing = [i for i in sel if not np.all(np.isfinite(px[i]))]
-        raise ValueError(f"keypoints {missing} (COCO indices) are out of the camera's view at this pose")
     K = camera.K
-    # shoulders sit near the silhouette, where grazing-angle dropouts leave holes: a 9×9 median patch
-    pts = deproject_keypoints(px[sel], depth, K.fx, K.fy, K.cx, K.cy, T_ref_camera=T_world_camera, window=4)
+    pts = np.full((len(TANG_KEYPOINTS), 3), np.nan)
+    for row, i in enumerate(TANG_KEYPOINTS):
+        if not (np.all(np.isfinite(px[i])) and conf[i] >= min_confidence):
+            continue
+        try:
+            # shoulders sit near the silhouette, where grazing-angle dropouts leave holes: a 9×9 median patch
+            pts[row] = deproject_keypoints(px[i][None], depth, K.fx, K.fy, K.cx, K.cy,
+                                           T_ref_camera=T_world_camera, window=4)[0]
+        except DegenerateInputError:
+            continue
     return pts, depth, rgb
 
 
-def plan_on_scene(scene: Scene, rng: np.random.Generator, *, n_views: int = 3, view_tilt: float = np.deg2rad(12.0),
+def camera_reachable(scene: Scene, T_world_camera: NDArray[np.float64]) -> bool:
+    """Whether the arm can carry the eye-in-hand camera to ``T_world_camera`` (IK from its home pose)."""
+    res = ik_dls(scene.kin, scene.probe_target_for_camera(T_world_camera), scene.q_home, max_iter=300)
+    return bool(res.converged)
+
+
+def plan_on_scene(scene: Scene, rng: np.random.Generator, *, n_views: int = PLAN_VIEWS,
+                  view_tilt: float = PLAN_VIEW_TILT,
                   camera: RGBDCamera | None = None, params: PlanParams | None = None,
-                  stride: int = 1) -> SimulatedPlan:
-    """Run Tang's planning stage on ``scene`` with sensor noise from ``rng``; see the module docstring."""
+                  stride: int = 1, T_initial: NDArray[np.float64] | None = None) -> SimulatedPlan:
+    """Run Tang's planning stage on ``scene`` with sensor noise from ``rng``; see the module docstring.
+
+    ``T_initial``: the camera's start pose (default: :func:`initial_camera_pose`, which draws from ``rng``).
+    Raises :class:`~rus_gym.pipeline.KeypointsNotSeenError` when no reachable camera pose sees A–D.
+    """
     cam = camera or RGBDCamera(preset="azure_kinect")
     det = KeypointDetector(rng=rng)
     # The camera poses are commanded directly; the arm is parked out of the field of view (base joint turned
@@ -104,8 +143,9 @@ def plan_on_scene(scene: Scene, rng: np.random.Generator, *, n_views: int = 3, v
     q = scene.q.copy()
     q[0] += np.pi
     scene.reset(q)
-    T0 = initial_camera_pose(scene, rng)
-    adj = adjust_camera(lambda T: detect_abcd(scene, cam, det, T, rng)[0], T0)
+    T0 = initial_camera_pose(scene, rng) if T_initial is None else T_initial
+    adj = adjust_camera(lambda T: detect_abcd(scene, cam, det, T, rng)[0], T0,
+                        is_reachable=lambda T: camera_reachable(scene, T))
     views = []
     poses = []
     tilts = [0.0] + [view_tilt * (1 if k % 2 else -1) * ((k + 1) // 2) for k in range(1, n_views)]
@@ -121,40 +161,54 @@ def plan_on_scene(scene: Scene, rng: np.random.Generator, *, n_views: int = 3, v
         _, world = cam.point_cloud(depth, rgb, T, stride=stride)
         views.append(np.asarray(world.points))
         poses.append(T)
-    # Tang 3.2 scans eight paths over the ROI; d − c of the 20 mm probe alone would give 5–6 here
-    plan = plan_cardiac(views, adj.keypoints, params if params is not None else PlanParams(n_paths=8))
+    plan = plan_cardiac(views, adj.keypoints, params if params is not None else default_plan_params())
     return SimulatedPlan(plan=plan, adjustment=adj, T_world_views=poses, n_points=[len(v) for v in views])
 
 
-_PLAN_SOURCES = ("pipeline/camera_adjust.py", "pipeline/cloud.py", "pipeline/paths.py", "pipeline/poses.py",
-                 "pipeline/roi.py", "pipeline/tang.py", "envs/tang_plan.py", "world/camera.py",
-                 "world/keypoints.py", "world/scene.py", "world/robots.py")
+PLAN_VERSION = "tang-plan-2"
+"""Version of what a cached plan holds: bump it with any change to the planning stage that changes its output
+(pipeline steps, sensor models, the scene's layout); a change that only makes planning faster keeps it."""
 _MEMO: dict[tuple[int, str], list[NDArray[np.float64]]] = {}
 
 
-def _plan_key(subject_id: int) -> str:
-    from rus_gym.anatomy.cache import source_hash
+def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None,
+             params: PlanParams | None = None) -> str:
+    """Cache key of a subject's plan: :data:`PLAN_VERSION` and the plan's inputs — the subject's body (its
+    anatomy cache key: parameters and geometry version), where the scene puts it and with which robot, the
+    camera (preset, intrinsics, depth noise), the planner's settings and the views."""
+    from dataclasses import asdict
 
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256(f"tang-plan-v1:{subject_id}:{source_hash()}".encode())
-    for rel in _PLAN_SOURCES:
-        h.update(rel.encode())
-        h.update((root / rel).read_bytes())
-    return h.hexdigest()[:24]
+    from rus_gym.anatomy import draw_params
+    from rus_gym.anatomy.cache import cache_key
+
+    cam = camera or RGBDCamera(preset="azure_kinect")
+    payload = {
+        "version": PLAN_VERSION,
+        "subject": cache_key("human", draw_params(subject_id).as_dict()),
+        "T_world_body": np.round(scene.T_world_body, 9).tolist(),
+        "robot": scene.robot.name,
+        "camera": {"preset": cam.preset, "skin_tone": cam.skin_tone, "intrinsics": asdict(cam.K),
+                   "noise": asdict(cam.noise)},
+        "params": asdict(params if params is not None else default_plan_params()),
+        "views": [PLAN_VIEWS, PLAN_VIEW_TILT],
+    }
+    text = json.dumps(payload, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
 def cached_probe_paths(subject_id: int, scene: Scene) -> list[NDArray[np.float64]]:
     """The planned probe paths (each N×4×4 ``T_world_probe``) of a subject, planned once and cached.
 
-    Planning costs seconds and open3d's parallel RANSAC is not bit-reproducible, so the plan of a subject is
-    computed once (sensor noise seeded by the subject id), kept in memory and on disk under the cache root
-    (``$RUS_GYM_CACHE`` or ``~/.cache/rus_gym``, ``plans/``) with a digest, keyed by the subject and the
-    sources that decide it. A damaged file is rebuilt. Every env, process and run then scans the same paths.
+    Planning costs seconds, so the plan of a subject is computed once (sensor noise seeded by the subject id;
+    the registration runs single-threaded, so planning is bit-reproducible), kept in memory and on disk under
+    the cache root (``$RUS_GYM_CACHE`` or ``~/.cache/rus_gym``, ``plans/``) with a digest, keyed by
+    :func:`plan_key` (the plan's inputs, not the planner's source files). A damaged file is rebuilt. Every
+    env, process and run then scans the same paths.
     """
     from rus_gym.anatomy.cache import cache_dir, load_arrays, save_arrays
     from rus_gym.errors import CorruptFileError
 
-    key = _plan_key(subject_id)
+    key = plan_key(subject_id, scene)
     memo = _MEMO.get((subject_id, key))
     if memo is not None:
         return memo
@@ -163,7 +217,10 @@ def cached_probe_paths(subject_id: int, scene: Scene) -> list[NDArray[np.float64
         arrays = load_arrays(path)
         paths = [arrays[f"path_{k}"] for k in range(len(arrays))]
     except (FileNotFoundError, CorruptFileError, KeyError):
-        planned = plan_on_scene(scene, np.random.default_rng(subject_id))
+        try:
+            planned = plan_on_scene(scene, np.random.default_rng(subject_id))
+        except KeypointsNotSeenError as exc:
+            raise exc.with_subject(subject_id) from None
         paths = [np.ascontiguousarray(p.poses.T_ref_probe) for p in planned.plan.paths]
         save_arrays(path, {f"path_{k}": P for k, P in enumerate(paths)})
     _MEMO[(subject_id, key)] = paths

@@ -7,10 +7,13 @@ CLI: ``python -m rus_gym.pipeline plan-cardiac …`` and ``python -m rus_gym.pip
 
 from rus_gym.pipeline.camera_adjust import (
     CameraAdjustResult,
+    KeypointsNotSeenError,
     PosturePlane,
     adjust_camera,
     camera_target_pose,
+    complete_keypoints,
     deproject_keypoints,
+    find_keypoint_view,
     pose_difference,
     posture_plane,
 )
@@ -45,6 +48,7 @@ __all__ = [
     "CameraAdjustResult",
     "CardiacPlan",
     "FitErrors",
+    "KeypointsNotSeenError",
     "NurbsPath",
     "PathSlice",
     "PlanParams",
@@ -55,8 +59,10 @@ __all__ = [
     "RegistrationTarget",
     "adjust_camera",
     "camera_target_pose",
+    "complete_keypoints",
     "deproject_keypoints",
     "equal_arc_points",
+    "find_keypoint_view",
     "fit_errors",
     "fit_nurbs_path",
     "fuse_views",

@@ -8,6 +8,24 @@ the camera distance (670 mm in section 3.1), its Z axis along the normal (lookin
 along A′B′ and ``Y = Z × X``; (iv) the robot moves the camera there and repeats until two consecutive
 target poses differ by less than the threshold (10 mm) or 5 iterations are done (:func:`adjust_camera`).
 
+Finding the body (the part of the iteration the paper leaves implicit): step (i) needs all four keypoints. When
+a detection misses some of them — outside the image, or below the detector's confidence — the adjustment
+looks for a view that sees them before it goes on (:func:`find_keypoint_view`):
+
+1. *completion*: with three of the four seen, the fourth is estimated by completing the parallelogram
+   A–B–D–C (shoulder and hip lines are near-parallel, so ``A ≈ B + C − D`` and so on) and Tang's target pose
+   is computed from the completed set — it centres the camera on the torso, which brings the missing
+   keypoint into view in one move;
+2. *search*: otherwise (or if that view still misses one) the camera is translated in its own image plane,
+   keeping its orientation and its distance to the body (the paper's 670 mm working distance), on rings of
+   ``search_step`` up to ``search_radius`` in eight directions each, nearest first; a pose the robot cannot
+   reach (``is_reachable``) is skipped;
+3. only when no reachable pose of the search sees all four does it raise :class:`KeypointsNotSeenError`,
+   naming the missing keypoints and the poses tried.
+
+A body whose keypoints are all seen at every pose takes exactly the paper's iteration: the same detections,
+in the same order, as without the search.
+
 Frames: keypoints and poses are in one reference frame ``ref`` (robot base or world); the camera frame is
 the usual optical one (Z forward along the optical axis, X to the image right, Y down), so
 ``T_ref_camera``'s third column is the viewing direction. Choice where the paper is silent: the plane
@@ -24,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rus_gym.errors import DegenerateInputError
+from rus_gym.errors import DegenerateInputError, RusGymError
 from rus_gym.geometry import apply, as_transform
 from rus_gym.pipeline._checks import points3, positive
 
@@ -33,10 +51,13 @@ __all__ = [
     "MAX_ITERATIONS",
     "POSE_THRESHOLD",
     "CameraAdjustResult",
+    "KeypointsNotSeenError",
     "PosturePlane",
     "adjust_camera",
     "camera_target_pose",
+    "complete_keypoints",
     "deproject_keypoints",
+    "find_keypoint_view",
     "pose_difference",
     "posture_plane",
 ]
@@ -50,6 +71,42 @@ MAX_ITERATIONS = 5
 
 KEYPOINT_NAMES = ("A", "B", "C", "D")
 """Left shoulder A, right shoulder B, left hip C, right hip D (Tang 2.2.1 i)."""
+KEYPOINT_LABELS = ("A (left shoulder)", "B (right shoulder)", "C (left hip)", "D (right hip)")
+SEARCH_STEP = 0.05
+"""Ring spacing of the view search (m): a tenth of the Azure Kinect's ~0.55 m horizontal field at 670 mm."""
+SEARCH_RADIUS = 0.25
+"""Largest camera offset of the view search (m): half the torso's width, beyond it the body leaves the view."""
+SEARCH_DIRECTIONS = 8
+"""Directions per search ring."""
+
+
+class KeypointsNotSeenError(RusGymError, ValueError):
+    """No reachable camera pose of the adjustment's search sees all four keypoints A, B, C, D."""
+
+    def __init__(self, missing: list[int], poses_tried: list[NDArray[np.float64]], n_unreachable: int = 0,
+                 subject: int | str | None = None):
+        self.missing = list(missing)
+        self.poses_tried = [np.asarray(T, dtype=np.float64) for T in poses_tried]
+        self.n_unreachable = int(n_unreachable)
+        self.subject = subject
+        super().__init__(self._message())
+
+    def _message(self) -> str:
+        names = ", ".join(KEYPOINT_LABELS[i] for i in self.missing)
+        who = f"subject {self.subject}: " if self.subject is not None else ""
+        origins = np.array([T[:3, 3] for T in self.poses_tried]) if self.poses_tried else np.zeros((0, 3))
+        span = ""
+        if len(origins):
+            lo, hi = origins.min(axis=0), origins.max(axis=0)
+            span = (" with camera origins in x [{:.0f}, {:.0f}], y [{:.0f}, {:.0f}], z [{:.0f}, {:.0f}] mm"
+                    .format(*(1e3 * np.stack([lo, hi], axis=1)).ravel()))
+        return (f"{who}keypoint(s) {names} not seen from any of the {len(self.poses_tried)} camera poses tried"
+                f"{span} ({self.n_unreachable} more out of the robot's reach); allowed: a body whose shoulders "
+                f"and hips a reachable camera pose within {SEARCH_RADIUS * 1e3:.0f} mm of the start can see")
+
+    def with_subject(self, subject: int | str) -> KeypointsNotSeenError:
+        """The same error, naming ``subject``."""
+        return KeypointsNotSeenError(self.missing, self.poses_tried, self.n_unreachable, subject)
 
 
 @dataclass(frozen=True)
@@ -174,31 +231,153 @@ class CameraAdjustResult:
     iterations: int
     converged: bool
     history: list[NDArray[np.float64]] = field(default_factory=list)
-    """Camera poses visited, starting with the initial one."""
+    """Camera poses visited, starting with the initial one (views found by the search included)."""
+    search_poses: list[NDArray[np.float64]] = field(default_factory=list)
+    """Poses the view search tried because a detection missed keypoints (empty when none did)."""
+
+
+def _detected(detect_keypoints: Callable[[NDArray[np.float64]], ArrayLike], T: NDArray[np.float64]
+              ) -> NDArray[np.float64]:
+    """``detect_keypoints(T)`` as a 4×3 array (NaN rows: keypoints not seen)."""
+    kp = np.asarray(detect_keypoints(T), dtype=np.float64)
+    if kp.shape != (4, 3):
+        raise ValueError(
+            f"detected keypoints must be a 4×3 array of A, B, C, D (NaN rows for keypoints not seen), "
+            f"got shape {kp.shape}"
+        )
+    return kp
+
+
+def _missing(kp: NDArray[np.float64]) -> list[int]:
+    return [int(i) for i in np.flatnonzero(~np.all(np.isfinite(kp), axis=1))]
+
+
+# parallelogram A–B–D–C: A − B = C − D, so each corner is the sum of its two neighbours minus the opposite one
+_COMPLETION = {0: (1, 2, 3), 1: (0, 3, 2), 2: (0, 3, 1), 3: (1, 2, 0)}
+
+
+def complete_keypoints(keypoints: ArrayLike) -> NDArray[np.float64]:
+    """A, B, C, D with one missing (NaN) row estimated from the other three (parallelogram A–B–D–C)."""
+    kp = np.array(keypoints, dtype=np.float64)
+    missing = _missing(kp)
+    if len(missing) != 1:
+        raise DegenerateInputError(
+            f"complete_keypoints needs exactly one missing keypoint, got {len(missing)} missing; allowed: 3 seen"
+        )
+    m = missing[0]
+    a, b, c = _COMPLETION[m]
+    kp[m] = kp[a] + kp[b] - kp[c]
+    return kp
+
+
+def _search_offsets(step: float, radius: float) -> list[NDArray[np.float64]]:
+    """Camera-plane offsets of the view search: rings of ``step`` up to ``radius``, nearest first."""
+    out = []
+    n_rings = int(np.floor(radius / step + 1e-9))
+    for r in range(1, n_rings + 1):
+        for k in range(SEARCH_DIRECTIONS):
+            ang = 2.0 * np.pi * k / SEARCH_DIRECTIONS
+            out.append(np.array([np.cos(ang), np.sin(ang), 0.0]) * r * step)
+    return out
+
+
+def find_keypoint_view(
+    detect_keypoints: Callable[[NDArray[np.float64]], ArrayLike],
+    T_start: ArrayLike,
+    keypoints: ArrayLike | None = None,
+    *,
+    distance: float = CAMERA_DISTANCE,
+    is_reachable: Callable[[NDArray[np.float64]], bool] | None = None,
+    search_step: float = SEARCH_STEP,
+    search_radius: float = SEARCH_RADIUS,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], list[NDArray[np.float64]]]:
+    """A camera pose near ``T_start`` from which all four keypoints are seen (see the module docstring).
+
+    ``keypoints``: the detection already made at ``T_start`` (4×3, NaN rows not seen), else it is made here.
+    Returns ``(T_ref_camera, keypoints, poses_tried)``; the poses tried start with ``T_start``. Raises
+    :class:`KeypointsNotSeenError` when no reachable pose sees all four.
+    """
+    T0 = as_transform(T_start, "T_start").copy()
+    step = positive("search_step", search_step)
+    radius = positive("search_radius", search_radius)
+    kp = _detected(detect_keypoints, T0) if keypoints is None else np.asarray(keypoints, dtype=np.float64)
+    tried = [T0]
+    if not _missing(kp):
+        return T0, kp, tried
+    first_missing = _missing(kp)
+    unreachable = 0
+
+    def reachable(T: NDArray[np.float64]) -> bool:
+        nonlocal unreachable
+        ok = is_reachable is None or bool(is_reachable(T))
+        unreachable += not ok
+        return ok
+
+    if len(first_missing) == 1:
+        try:
+            T_c = camera_target_pose(complete_keypoints(kp), distance, viewpoint=T0[:3, 3])
+        except DegenerateInputError:
+            T_c = None
+        if T_c is not None and reachable(T_c):
+            kp_c = _detected(detect_keypoints, T_c)
+            tried.append(T_c)
+            if not _missing(kp_c):
+                return T_c, kp_c, tried
+    for off in _search_offsets(step, radius):
+        T = T0.copy()
+        T[:3, 3] = T0[:3, 3] + T0[:3, :3] @ off
+        if not reachable(T):
+            continue
+        kp_s = _detected(detect_keypoints, T)
+        tried.append(T)
+        if not _missing(kp_s):
+            return T, kp_s, tried
+    raise KeypointsNotSeenError(first_missing, tried, unreachable)
 
 
 def adjust_camera(
-    detect_keypoints: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    detect_keypoints: Callable[[NDArray[np.float64]], ArrayLike],
     T_initial: ArrayLike,
     distance: float = CAMERA_DISTANCE,
     threshold: float = POSE_THRESHOLD,
     max_iterations: int = MAX_ITERATIONS,
+    *,
+    is_reachable: Callable[[NDArray[np.float64]], bool] | None = None,
+    search_step: float = SEARCH_STEP,
+    search_radius: float = SEARCH_RADIUS,
 ) -> CameraAdjustResult:
     """Tang 2.2.1 iv: iterate detect → plane → target pose → move until the move is below ``threshold``.
 
     ``detect_keypoints(T_ref_camera)`` captures from the given camera pose and returns A, B, C, D (4×3) in
-    the reference frame (the robot, camera and keypoint detector of the user's system, or the simulator's).
-    After the last move the keypoints are detected once more from the final pose.
+    the reference frame (the robot, camera and keypoint detector of the user's system, or the simulator's),
+    with a NaN row for a keypoint it did not see (out of view, or below its confidence). A detection that
+    misses keypoints starts the view search of :func:`find_keypoint_view` from that pose (``is_reachable``,
+    ``search_step``, ``search_radius`` are its arguments). After the last move the keypoints are detected
+    once more from the final pose.
     """
     T = as_transform(T_initial, "T_initial").copy()
     positive("threshold", threshold)
     if not (isinstance(max_iterations, int) and max_iterations >= 1):
         raise ValueError(f"max_iterations={max_iterations!r} is not allowed; allowed: an integer >= 1")
     history = [T.copy()]
+    searched: list[NDArray[np.float64]] = []
+
+    def seen(T: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        kp = _detected(detect_keypoints, T)
+        if not _missing(kp):
+            return T, kp
+        T_found, kp, tried = find_keypoint_view(
+            detect_keypoints, T, kp, distance=distance, is_reachable=is_reachable, search_step=search_step,
+            search_radius=search_radius,
+        )
+        searched.extend(tried[1:])
+        history.append(T_found.copy())
+        return T_found, kp
+
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 - used after the loop
-        kp = points3(detect_keypoints(T), "detected keypoints", 4)
+        T, kp = seen(T)
         T_new = camera_target_pose(kp, distance, viewpoint=T[:3, 3])
         move, _ = pose_difference(T, T_new)
         T = T_new
@@ -206,7 +385,8 @@ def adjust_camera(
         if move < threshold:
             converged = True
             break
-    kp = points3(detect_keypoints(T), "detected keypoints", 4)
+    T, kp = seen(T)
     return CameraAdjustResult(
-        T_ref_camera=T, keypoints=kp, iterations=it, converged=converged, history=history
+        T_ref_camera=T, keypoints=kp, iterations=it, converged=converged, history=history,
+        search_poses=searched,
     )

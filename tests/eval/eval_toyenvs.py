@@ -21,6 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from eval.compare import register_policy
+from rus_gym.errors import SubjectSetupError
 
 LENGTH = 12
 F_REF = 5.0
@@ -35,8 +36,10 @@ class ToyRusEnv(gym.Env):
         render_mode: str | None = None,
         gain: float = 0.3,
         image_obs: bool = False,
+        fail_subjects: tuple[int, ...] = (),
     ):
         self.subjects = [7, 8, 9] if isinstance(subjects, str) else [int(s) for s in subjects]
+        self.fail_subjects = {int(s) for s in fail_subjects}  # these cannot be set up (as a failing plan)
         self.render_mode = render_mode
         self.gain = float(gain)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -64,6 +67,8 @@ class ToyRusEnv(gym.Env):
             self.subject = int(options["subject"])
         else:
             self.subject = int(self.np_random.choice(self.subjects))
+        if self.subject in self.fail_subjects:
+            raise SubjectSetupError(self.subject, ValueError("keypoint A not seen (toy)"))
         self.t = 0
         self.tilt = 0.0
         self.angle = self._offset()

@@ -330,6 +330,10 @@ def test_parse_env_kwargs():
     }
     with pytest.raises(ValueError, match="'novalue' is malformed"):
         parse_env_kwargs(["novalue"])
+    # one parser for both CLIs: an empty value is YAML's null in eval as in training
+    from training.config import parse_env_kwargs as training_parse
+
+    assert training_parse is parse_env_kwargs and parse_env_kwargs(["k:"]) == {"k": None}
 
 
 def test_resolve_subjects():
@@ -462,6 +466,24 @@ def test_cli_reports_a_bad_spec_briefly(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "policies='toy_zer'" in err and "did you mean 'toy_zero'" in err
     assert _leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--env", "EvalToyRus-v0", "--policies", "{broken}"], "is not a readable SB3 model zip"),
+        (["--env", "RusCardiac-v0", "--policies", "none", "--subjects", "99999"], "99999 is not a known subject"),
+        (["--env", "EvalToyRus-v0", "--policies", "toy_zero", "--env-kwargs", "gain:[oops"], "not valid YAML"),
+    ],
+)
+def test_cli_errors_after_parsing_end_in_one_line_and_write_nothing(tmp_path, capsys, extra, needle):
+    broken = tmp_path / "broken.zip"
+    broken.write_bytes(b"not a zip")
+    args = [a.replace("{broken}", str(broken)) for a in extra]
+    code = main([*args, "--out", str(tmp_path / "x"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert _leftovers(tmp_path) == ["broken.zip"]  # no report directory, no temporary one
 
 
 class _FakeModel:
@@ -603,3 +625,42 @@ def test_identical_signals_are_plotted_once():
     )
     assert not _same_series({"a": (x, [np.array([1.0, 2.0, 3.0])])}, {"a": (x, [np.array([1.0, 2.0, 4.0])])})
     assert not _same_series({"a": (x, [np.ones(3)])}, {"b": (x, [np.ones(3)])})
+
+
+# ----------------------------------------------------------------------------- subjects that cannot be set up
+
+
+def test_a_failing_subject_is_reported_and_the_others_evaluated(tmp_path, capsys):
+    """Subject 8 cannot be set up: every policy runs on 7 and 9, results.json and the report list 8 with its
+    error, and the CLI exits 3 after writing the report."""
+    out = tmp_path / "failing"
+    code = compare.main(
+        [
+            "--gym-packages", "eval_toyenvs", "--env", "EvalToyRus-v0", "--policies", "toy_zero,toy_track",
+            "--subjects", "7,8,9", "--out", str(out), "--env-kwargs", "fail_subjects:[8]",
+            "--bootstrap-resamples", "100", "--no-progress",
+        ]
+    )
+    assert code == compare.EXIT_FAILED_SUBJECTS == 3
+    r = json.loads((out / "results.json").read_text())
+    assert r["subjects"] == [7, 9]
+    assert r["failed_subjects"] == [{"subject": 8, "error": "keypoint A not seen (toy)"}]
+    for name in ("toy_zero", "toy_track"):
+        assert sorted(e["subject"] for e in r["episodes"][name]) == [7, 9]
+    md = (out / "report.md").read_text()
+    assert "Subjects that could not be set up" in md and "keypoint A not seen (toy)" in md
+    err = capsys.readouterr().err
+    assert "subject 8 could not be set up" in err and "Traceback" not in err
+
+
+def test_every_subject_failing_ends_in_one_line_and_no_report(tmp_path, capsys):
+    out = tmp_path / "none"
+    code = compare.main(
+        [
+            "--gym-packages", "eval_toyenvs", "--env", "EvalToyRus-v0", "--policies", "toy_zero",
+            "--subjects", "7,8", "--out", str(out), "--env-kwargs", "fail_subjects:[7,8]", "--no-progress",
+        ]
+    )
+    assert code == 2 and not out.exists()
+    err = capsys.readouterr().err
+    assert err.startswith("error: subject (all) cannot be set up") and "Traceback" not in err

@@ -4,9 +4,12 @@ import pytest
 from rus_gym.errors import DegenerateInputError
 from rus_gym.geometry import apply, invert, rotation_about, transform
 from rus_gym.pipeline import (
+    KeypointsNotSeenError,
     adjust_camera,
     camera_target_pose,
+    complete_keypoints,
     deproject_keypoints,
+    find_keypoint_view,
     pose_difference,
     posture_plane,
 )
@@ -98,3 +101,98 @@ def test_adjust_camera_bad_args():
         adjust_camera(lambda T: KP, np.eye(4), max_iterations=0)
     with pytest.raises(ValueError, match="threshold"):
         adjust_camera(lambda T: KP, np.eye(4), threshold=-1.0)
+
+
+# ------------------------------------------------------------------ finding the body (keypoints not seen)
+
+FOV_HALF = np.tan(np.deg2rad(30.0))  # a pinhole camera with ±30° of view in both image axes
+
+
+def _frustum_detector(visible_extra=None):
+    """Sees a keypoint when it lies in front of the camera within the ±30° frustum; NaN rows otherwise."""
+    calls = []
+
+    def detect(T):
+        calls.append(np.asarray(T).copy())
+        pc = apply(invert(T), KP)
+        seen = (pc[:, 2] > 0) & (np.abs(pc[:, 0]) <= FOV_HALF * pc[:, 2]) & (np.abs(pc[:, 1]) <= FOV_HALF * pc[:, 2])
+        if visible_extra is not None:
+            seen &= visible_extra(T)
+        out = KP.copy()
+        out[~seen] = np.nan
+        return out
+
+    return detect, calls
+
+
+def _looking_down(x, y, z=0.82):
+    return transform(rotation_about([1, 0, 0], np.pi), [x, y, z])
+
+
+def test_complete_keypoints_parallelogram():
+    for m in range(4):
+        kp = KP.copy()
+        kp[m] = np.nan
+        est = complete_keypoints(kp)
+        np.testing.assert_allclose(np.delete(est, m, axis=0), np.delete(KP, m, axis=0))
+        # the torso is a trapezoid (shoulders wider than hips): the estimate is within a few cm
+        assert np.linalg.norm(est[m] - KP[m]) < 0.1
+    with pytest.raises(DegenerateInputError, match="exactly one missing"):
+        complete_keypoints(np.full((4, 3), np.nan))
+
+
+def test_adjust_camera_recovers_a_shoulder_out_of_view():
+    """The start pose is shifted towards the subject's right so that shoulder A is out of view: the completed
+    parallelogram centres the camera, and the adjustment ends at the paper's pose with all four seen."""
+    detect, calls = _frustum_detector()
+    T0 = _looking_down(-0.24, -0.275)
+    assert np.isnan(detect(T0)).any(axis=1).tolist() == [True, False, False, False]
+    calls.clear()
+    res = adjust_camera(detect, T0)
+    assert res.converged and np.isfinite(res.keypoints).all()
+    assert len(res.search_poses) >= 1
+    d, ang = pose_difference(res.T_ref_camera, camera_target_pose(KP))
+    assert d < 1e-9 and ang < 1e-9
+
+
+def test_adjust_camera_searches_when_two_keypoints_are_missing():
+    """Both hips out of view: no completion is possible, the ring search finds a view and Tang's iteration
+    takes over from there."""
+    detect, _ = _frustum_detector()
+    T0 = _looking_down(0.0, 0.0, z=0.75)
+    missing = np.isnan(detect(T0)).any(axis=1)
+    assert missing.tolist() == [False, False, True, True]
+    res = adjust_camera(detect, T0)
+    assert res.converged and np.isfinite(res.keypoints).all()
+    # search poses keep the start's orientation and height (the working distance)
+    for T in res.search_poses:
+        np.testing.assert_allclose(T[:3, :3], T0[:3, :3])
+        assert T[2, 3] == pytest.approx(T0[2, 3])
+
+
+def test_adjust_camera_with_every_keypoint_seen_makes_the_papers_calls_only():
+    detect, calls = _frustum_detector()
+    res = adjust_camera(detect, camera_target_pose(KP) @ transform(t=[0.02, 0.01, 0.0]))
+    assert res.search_poses == [] and len(calls) == res.iterations + 1
+
+
+def test_no_view_sees_the_body_raises_naming_keypoints_and_poses():
+    detect, calls = _frustum_detector(visible_extra=lambda T: np.array([False, True, True, True]))
+    with pytest.raises(KeypointsNotSeenError, match=r"A \(left shoulder\)") as info:
+        adjust_camera(detect, _looking_down(0.0, -0.3))
+    err = info.value
+    assert err.missing == [0] and len(err.poses_tried) == len(calls)
+    # the start pose, the completed-parallelogram view and 5 rings of 8
+    assert len(err.poses_tried) == 1 + 1 + 5 * 8
+    assert "42 camera poses tried" in str(err)
+    assert "subject 1176" in str(err.with_subject(1176))
+
+
+def test_unreachable_search_poses_are_skipped_and_counted():
+    detect, calls = _frustum_detector()
+    T0 = _looking_down(0.0, 0.0, z=0.75)  # hips out of view
+    with pytest.raises(KeypointsNotSeenError, match="40 more out of the robot's reach") as info:
+        adjust_camera(detect, T0, is_reachable=lambda T: False)
+    assert len(calls) == 1 and info.value.missing == [2, 3]
+    with pytest.raises(ValueError, match="search_step"):
+        find_keypoint_view(detect, T0, search_step=0.0)

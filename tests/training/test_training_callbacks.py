@@ -120,3 +120,31 @@ def test_a_stop_signal_abandons_a_running_evaluation(tmp_path: Path) -> None:
     assert len(steps_in_eval) == 10  # abandoned at the step the signal came in, not after 150 steps
     assert cb.evaluations_timesteps == [] and not (tmp_path / "evaluations.npz").exists()
     assert model.num_timesteps == 1
+
+
+def test_skipped_subjects_are_collected_from_every_worker():
+    """The callback merges the workers' ``failed_subjects`` and ignores envs that have none (asking a
+    SubprocVecEnv worker for a missing attribute would kill it)."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from training.callbacks import SkippedSubjects
+
+    class WithRecord(gym.Wrapper):
+        def __init__(self, env, failed):
+            super().__init__(env)
+            self.failed_subjects = failed
+
+    venv = DummyVecEnv([lambda: WithRecord(gym.make("Pendulum-v1"), {3: "no view"}),
+                        lambda: WithRecord(gym.make("Pendulum-v1"), {3: "no view", 5: "IK"})])
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=8, device="cpu")
+    cb = SkippedSubjects()
+    cb.init_callback(model)
+    cb.collect()
+    assert cb.failed == {3: "no view", 5: "IK"}
+    plain = PPO("MlpPolicy", DummyVecEnv([lambda: gym.make("Pendulum-v1")]), n_steps=8, batch_size=8, device="cpu")
+    cb2 = SkippedSubjects()
+    cb2.init_callback(plain)
+    cb2.collect()
+    assert cb2.failed == {}
