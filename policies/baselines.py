@@ -1,10 +1,17 @@
 """The papers' control laws as policies with Stable-Baselines3's ``predict`` interface.
 
 Each baseline reads only the observation, as a trained agent does, so that a baseline and an agent can be
-swapped anywhere (``eval.compare``, vector envs, SB3's ``evaluate_policy``). The env computes the paper's
-law for the current step and exposes it in the ``features`` observation (``law_steer``: the ISC steering
-increment of Eq. 15 after the coordination rule of 2.4.3; ``law_depth``: the admittance compensation of
-Eq. 12 — both in action units). A baseline turns that into an action for the env's ``action_mode``:
+swapped anywhere (``eval.compare``, vector envs, SB3's ``evaluate_policy``). An env declares
+
+* ``law_components``: where each component of the paper's law sits — the feature that carries its command
+  for the current step (in action units) and the action index it acts on (RusCardiac-v0: ``law_steer`` →
+  action 0, the ISC steering increment after the coordination rule; ``law_depth`` → action 2, the admittance
+  compensation);
+* ``baselines``: which components each baseline keeps (:class:`rus_gym.envs.base.Baseline`).
+
+A baseline turns that into an action for the env's ``action_mode``: in ``residual`` mode (the env adds the
+whole law itself) it cancels the components it does not keep, ``action[i] = −law_i``; in ``absolute`` mode it
+applies the ones it keeps, ``action[i] = law_i``; every other entry is 0. For RusCardiac-v0:
 
 | baseline | ISC | admittance | residual action | absolute action |
 |---|---|---|---|---|
@@ -12,8 +19,6 @@ Eq. 12 — both in action units). A baseline turns that into an action for the e
 | ``admittance`` (ISC off) | off | on | (−law_steer, 0, 0) | (0, 0, law_depth) |
 | ``none`` (the visual plan alone) | off | off | (−law_steer, 0, −law_depth) | 0 |
 | ``random`` | — | — | uniform in [−1, 1]³ | uniform in [−1, 1]³ |
-
-``none`` keeps the probe on the planned pose at the planned depth; the env's force-abort rule still applies.
 """
 
 from __future__ import annotations
@@ -26,7 +31,16 @@ from numpy.typing import NDArray
 
 from rus_gym.errors import UnknownNameError
 
+__all__ = ["BASELINES", "BaselinePolicy", "baseline_names", "make_baseline"]
+
 BASELINES = ("isc_admittance", "admittance", "none", "random")
+"""RusCardiac-v0's baselines (each env declares its own: :func:`baseline_names`)."""
+
+
+def baseline_names(env: gym.Env[Any, Any] | type) -> list[str]:
+    """The baselines ``env`` (an env, or an env class) declares."""
+    base = env if isinstance(env, type) else env.unwrapped
+    return [b.name for b in getattr(base, "baselines", ())]
 
 
 class BaselinePolicy:
@@ -37,23 +51,34 @@ class BaselinePolicy:
     """
 
     def __init__(self, name: str, env: gym.Env[Any, Any], seed: int | None = None):
-        if name not in BASELINES:
-            raise UnknownNameError("baseline", name, BASELINES)
         base = env.unwrapped
+        declared = {b.name: b for b in getattr(base, "baselines", ())}
+        if name not in declared:
+            raise UnknownNameError(f"baseline of {type(base).__name__}", name, declared)
+        spec = declared[name]
         self.name = name
         self.action_space = env.action_space
         self.observation_space = env.observation_space
+        shape = self.action_space.shape
+        if shape is None or len(shape) != 1:
+            raise ValueError(f"baseline {name!r} needs a 1-D Box action space, got {self.action_space}")
+        self.action_dim = int(shape[0])
         self.action_mode = str(getattr(getattr(base, "action_mode", "residual"), "value", "residual"))
-        feature_names = getattr(base, "feature_names", None)
-        if feature_names is None:
-            from rus_gym.envs.cardiac import FEATURE_NAMES
-
-            feature_names = FEATURE_NAMES
-        self._i_steer = list(feature_names).index("law_steer")
-        self._i_depth = list(feature_names).index("law_depth")
+        self.random = spec.random
+        components = dict(getattr(base, "law_components", {}))
+        feature_names = list(getattr(base, "feature_names", ()))
+        residual = self.action_mode == "residual"
+        # (feature index, action index, sign) of every law component this baseline writes into its action
+        self._writes: list[tuple[int, int, float]] = []
+        for feature, index in components.items():
+            kept = feature in spec.keeps
+            if residual == kept:
+                continue  # residual: the env applies a kept component itself; absolute: a dropped one is 0
+            if feature not in feature_names:
+                raise ValueError(f"env declares law component {feature!r} but has no such feature")
+            self._writes.append((feature_names.index(feature), index, -1.0 if residual else 1.0))
         self._rng = np.random.default_rng(seed)
-        needs_features = name != "random" and not (name == "isc_admittance" and self.action_mode == "residual")
-        if needs_features and not self._has_features(env.observation_space):
+        if self._writes and not self.random and not self._has_features(env.observation_space):
             raise ValueError(
                 f"baseline {name!r} reads the law's commands from the 'features' observation; the env has "
                 f"obs_mode={getattr(base, 'obs_mode', '?')!s}; allowed: obs_mode 'features' or 'dict'")
@@ -88,25 +113,18 @@ class BaselinePolicy:
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
         n, batched = self._batch_size(observation)
-        act = np.zeros((n, 3), dtype=np.float64)
-        if self.name == "random":
-            act = self._rng.uniform(-1.0, 1.0, size=(n, 3))
-        elif not (self.name == "isc_admittance" and self.action_mode == "residual"):
-            f = self._features(observation).reshape(n, -1)
-            steer, depth = f[:, self._i_steer], f[:, self._i_depth]
-            if self.action_mode == "residual":
-                act[:, 0] = -steer
-                if self.name == "none":
-                    act[:, 2] = -depth
-            else:
-                if self.name == "isc_admittance":
-                    act[:, 0] = steer
-                if self.name in ("isc_admittance", "admittance"):
-                    act[:, 2] = depth
+        if self.random:
+            act = self._rng.uniform(-1.0, 1.0, size=(n, self.action_dim))
+        else:
+            act = np.zeros((n, self.action_dim), dtype=np.float64)
+            if self._writes:
+                f = self._features(observation).reshape(n, -1)
+                for fi, ai, sign in self._writes:
+                    act[:, ai] = sign * f[:, fi]
         out = act.astype(np.float32)
         return (out if batched else out[0]), state
 
 
 def make_baseline(name: str, env: gym.Env[Any, Any], seed: int | None = None) -> BaselinePolicy:
-    """The baseline ``name`` (one of :data:`BASELINES`) for ``env``."""
+    """The baseline ``name`` (one the env declares, :func:`baseline_names`) for ``env``."""
     return BaselinePolicy(name, env, seed)

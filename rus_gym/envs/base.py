@@ -12,8 +12,17 @@ One concrete environment per paper derives from :class:`RusEnv` (two levels: ``g
   (:meth:`_build_task` of the subclass);
 * action validation (shape, NaN/inf → :class:`ValueError`; out-of-bound values clipped and counted);
 * reward-term bookkeeping: every term in ``info["reward_<name>"]``, the terms sum to the reward;
-* the termination rules shared by the papers' safety limits (force abort, lost contact);
-* the ``rgb_array`` composite render (B-mode frame, force / steering strip, scene view).
+* the termination rules shared by the papers' safety limits (:class:`TerminationRules`: force abort, and lost
+  contact only where the task needs contact);
+* what the env declares for policies, evaluation and the common tests: its info :data:`~RusEnv.signals`
+  (name, unit, which way is better), the episode metrics that head a report (:data:`~RusEnv.key_metrics`),
+  its baselines (:class:`Baseline`: which components of the paper's law each keeps) and where the law's
+  commands sit in the features and the action (:data:`~RusEnv.law_components`).
+
+The parts a scan is made of live beside it, for any env to compose: :mod:`rus_gym.envs.scan` (path follower,
+probe command, multi-rate loop), :mod:`rus_gym.envs.sensing` (probe reading), :mod:`rus_gym.envs.features`
+(declared feature tables), :mod:`rus_gym.envs.render` (the composite ``rgb_array`` frame) and
+:mod:`rus_gym.envs.plans` (per-subject plans and their cache).
 
 Timing (Tang et al. 2024, section 3): one env step is one 30 Hz robot control period; the force loop runs
 at 200 Hz inside it and MuJoCo at ≥ 500 Hz underneath. Images are produced at 50 Hz; of the one or two
@@ -26,20 +35,18 @@ from __future__ import annotations
 import math
 import warnings
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from enum import Enum, StrEnum
-from typing import Any, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
 from rus_gym.envs import _threads
+from rus_gym.envs.scan import CONTROL_HZ, FORCE_HZ, IMAGE_HZ  # noqa: F401  (re-exported: the rates of every env)
 from rus_gym.errors import SubjectSetupError, SubjectSkippedWarning, UnknownNameError, check_choice
-
-CONTROL_HZ = 30.0
-FORCE_HZ = 200.0
-IMAGE_HZ = 50.0
 
 
 class ObsMode(StrEnum):
@@ -151,14 +158,94 @@ class RewardBook:
         return {f"reward_{k}": v for k, v in self.terms.items()}
 
 
+@dataclass(frozen=True)
+class Signal:
+    """A scalar an env reports in ``info`` every step, as evaluation and reports read it."""
+
+    name: str
+    unit: str = ""
+    """SI unit (``""``: none); reports convert m → mm and rad → deg at their edge."""
+    better: str | None = None
+    """``"higher"``, ``"lower"`` or ``None`` (neither: a state, not a measure)."""
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        check_choice("better", str(self.better), ["higher", "lower", "None"])
+
+
+@dataclass(frozen=True)
+class Metric:
+    """An episode metric that heads the env's evaluation report (computed by ``eval`` from the signals:
+    ``mean_<signal>``, ``force_rmse``, ``return`` …)."""
+
+    name: str
+    label: str
+    unit: str = ""
+    better: str = "higher"
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """One of the paper's laws as a baseline: which components of the law (:data:`RusEnv.law_components`) it
+    keeps. In residual mode it cancels the others (action = −law on them); in absolute mode it applies the
+    kept ones (action = law on them). ``random`` draws uniform actions instead."""
+
+    name: str
+    doc: str
+    keeps: tuple[str, ...] = ()
+    random: bool = False
+
+
+@dataclass
+class TerminationRules:
+    """The papers' safety limits as episode ends: force above ``force_abort`` (N) ends the episode
+    (``"force_abort"``); with ``contact_loss_s`` set, contact lost for longer than that (s) ends it too
+    (``"contact_lost"``). ``contact_loss_s=None`` for a task that lifts the probe on purpose (between patches)."""
+
+    force_abort: float = 15.0
+    contact_loss_s: float | None = 0.5
+    _no_contact_s: float = field(default=0.0, init=False)
+
+    def __post_init__(self) -> None:
+        if not (self.force_abort > 0 and np.isfinite(self.force_abort)):
+            raise ValueError(f"force_abort={self.force_abort!r}; allowed: a positive force in N")
+        if self.contact_loss_s is not None and not (self.contact_loss_s > 0 and np.isfinite(self.contact_loss_s)):
+            raise ValueError(f"contact_loss_s={self.contact_loss_s!r}; allowed: a positive duration in s, or None")
+
+    def reset(self) -> None:
+        self._no_contact_s = 0.0
+
+    def check(self, force: float, in_contact: bool, dt: float) -> str | None:
+        """The reason the episode ends after this step, or ``None``."""
+        reason = "force_abort" if force > self.force_abort else None
+        if in_contact:
+            self._no_contact_s = 0.0
+        elif self.contact_loss_s is not None:
+            self._no_contact_s += dt
+            if self._no_contact_s > self.contact_loss_s and reason is None:
+                reason = "contact_lost"
+        return reason
+
+
 class RusEnv(gym.Env[Any, NDArray[np.float32]]):
     """Base class: subject handling, action checks, reward bookkeeping, safety rules and rendering.
 
     Subclasses implement :meth:`_build_task`, :meth:`_reset_task`, :meth:`_step_task` and
-    :meth:`_observe`, and set ``action_space`` / ``observation_space`` in ``__init__``.
+    :meth:`_observe`, set ``action_space`` / ``observation_space`` in ``__init__``, and declare
+    :data:`signals`, :data:`key_metrics`, :data:`baselines` and :data:`law_components`.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ)}  # noqa: RUF012
+    signals: ClassVar[tuple[Signal, ...]] = ()
+    """The scalars of ``info`` every step (beyond the reward terms)."""
+    key_metrics: ClassVar[tuple[Metric, ...]] = ()
+    """The episode metrics an evaluation report opens with: the success measure first."""
+    baselines: ClassVar[tuple[Baseline, ...]] = ()
+    """The paper's laws as baselines (plus ``random``)."""
+    law_components: ClassVar[Mapping[str, int]] = {}
+    """Feature name → action index of each component of the paper's law, in action units (the features
+    observation carries the law's command for the step, so a baseline reads it as an agent would)."""
 
     def __init__(
         self,
@@ -168,7 +255,7 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         action_mode: str | ActionMode = ActionMode.RESIDUAL,
         render_mode: str | None = None,
         force_abort: float = 15.0,
-        contact_loss_s: float = 0.5,
+        contact_loss_s: float | None = 0.5,
         task_cache_size: int = 8,
     ):
         super().__init__()
@@ -178,18 +265,13 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise UnknownNameError("render_mode", render_mode, self.metadata["render_modes"])
         self.render_mode = render_mode
-        if not (force_abort > 0 and np.isfinite(force_abort)):
-            raise ValueError(f"force_abort={force_abort!r}; allowed: a positive force in N")
-        if not (contact_loss_s > 0 and np.isfinite(contact_loss_s)):
-            raise ValueError(f"contact_loss_s={contact_loss_s!r}; allowed: a positive duration in s")
-        self.force_abort = float(force_abort)
-        self.contact_loss_s = float(contact_loss_s)
+        self.termination = TerminationRules(float(force_abort),
+                                            None if contact_loss_s is None else float(contact_loss_s))
         self._tasks: TaskCache[Any] = TaskCache(task_cache_size)
         self.task: Any = None
         self.subject_id: int | None = None
         self.failed_subjects: dict[int, str] = {}
         """Subjects drawn at reset whose task could not be built (id → error), skipped from then on."""
-        self._no_contact_s = 0.0
         self._clipped_total = 0
         self.dt = 1.0 / CONTROL_HZ
 
@@ -224,7 +306,7 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
             sid, task = self._draw_task()
         self.task = task
         self.subject_id = sid
-        self._no_contact_s = 0.0
+        self.termination.reset()
         self._clipped_total = 0
         with _threads.single_blas():
             info = self._reset_task(options)
@@ -274,24 +356,28 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         with _threads.single_blas():  # the step's tiny linear algebra would only wake spinning BLAS threads
             info = self._step_task(a, book)
             obs = self._observe()
-        terminated = False
-        force = float(info.get("force", 0.0))
-        if force > self.force_abort:
-            terminated = True
-            info["termination"] = "force_abort"
-        if info.get("in_contact", True):
-            self._no_contact_s = 0.0
-        else:
-            self._no_contact_s += self.dt
-            if self._no_contact_s > self.contact_loss_s:
-                terminated = True
-                info.setdefault("termination", "contact_lost")
+        reason = self.termination.check(float(info.get("force", 0.0)), bool(info.get("in_contact", True)), self.dt)
+        terminated = reason is not None
+        if reason is not None:
+            info["termination"] = reason
         truncated = bool(info.pop("path_end", False))
         info.update(book.info())
         info["actions_clipped"] = n_clipped
         info["actions_clipped_total"] = self._clipped_total
         info["subject"] = self.subject_id
         return obs, book.total, terminated, truncated and not terminated, info
+
+    @classmethod
+    def baseline_names(cls) -> list[str]:
+        return [b.name for b in cls.baselines]
+
+    @classmethod
+    def signal(cls, name: str) -> Signal:
+        """The declared signal ``name``; :class:`UnknownNameError` listing them otherwise."""
+        for sig in cls.signals:
+            if sig.name == name:
+                return sig
+        raise UnknownNameError("signal", name, [s.name for s in cls.signals])
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":

@@ -26,7 +26,8 @@ darkens that side of the sector — a runaway the ISC would chase). In residual 
 
 ## Observation Space
 ``obs_mode="image"``: ``Box(0, 255, (1, 128, 128), uint8)`` — the scan-converted B-mode frame.
-``obs_mode="features"``: ``Box(FEATURE_LOW, FEATURE_HIGH, (45,), float32)``, entries named by :data:`FEATURE_NAMES`:
+``obs_mode="features"``: ``Box(FEATURE_LOW, FEATURE_HIGH, (45,), float32)``, declared once in :data:`FEATURES`
+(names :data:`FEATURE_NAMES`):
 the 24 sub-region means μ_j and μ0 of Tang's annulus Ω (Eq. 14, grey values in [0, 1]); the probe's
 force/torque in its own frame (N/10, N·m); the accumulated in-plane and out-of-plane tilts and the depth
 offset (each divided by its limit); path progress in [0, 1]; the paper's law for this step — the ISC
@@ -66,15 +67,20 @@ simulator and plan are kept in memory per process, 8; about 110 MB each). Fixed 
 ratio 0.1, admittance M_d = 1 kg, B_d = 250 N·s/m, K_d = 100 N/m (see the code comments for why), ISC dead
 band |a − b| ≤ 1.
 
+## Signals and baselines
+``CardiacEnv.signals`` declares the ``info`` scalars (unit, which way is better), ``CardiacEnv.key_metrics`` the
+episode metrics an evaluation report opens with, ``CardiacEnv.baselines`` the paper's system and its ablations
+(``policies.baselines`` builds them from these declarations).
+
 ## Version History
 * v0: initial release.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -83,35 +89,62 @@ from numpy.typing import NDArray
 from rus_gym.anatomy.tissues import label
 from rus_gym.control.coordination import coordinate
 from rus_gym.control.isc import MU0_GATE
-from rus_gym.envs.base import CONTROL_HZ, ActionMode, ObsMode, RewardBook, RusEnv
+from rus_gym.envs.base import ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
+from rus_gym.envs.features import Feature, FeatureTable
+from rus_gym.envs.render import Label, Trace, composite_frame
+from rus_gym.envs.scan import CONTROL_HZ, MultiRateLoop, PathFollower, ProbeCommand
+from rus_gym.envs.sensing import ProbeReading
 from rus_gym.errors import check_choice
-from rus_gym.geometry import interpolate_transform, quat_from_matrix, rotx, roty
 
 N_REGIONS = 24
-FEATURE_NAMES: tuple[str, ...] = (
-    *(f"mu_{j}" for j in range(N_REGIONS)),
-    "mu0",
-    "force_x", "force_y", "force_z", "torque_x", "torque_y", "torque_z",
-    "tilt_inplane", "tilt_outplane", "depth_offset",
-    "progress",
-    "law_steer", "law_depth",
-    "force_error",
-    "mu0_change_1", "mu0_change_5", "tilt_inplane_change_5", "tilt_outplane_change_5",
-    "prev_action_0", "prev_action_1", "prev_action_2",
-)
-"""Names of the ``features`` observation entries, in order (see the module docstring)."""
-FEATURE_INDEX = {n: i for i, n in enumerate(FEATURE_NAMES)}
 TISSUE_DAMPING_RATIO = 0.1
-# Bounds of the features (values are clipped into them): grey means in [0, 1]; force / 10 N and torque
-# (N·m) in ±10; tilts, depth and the law's commands in action units (±1); progress in [0, 1]; force error
-# (F − F_ref)/F_ref in [−1, 20]; changes of μ0 in ±1, of the tilts (action units) in ±2; the previous
-# action in ±1.
 HISTORY = 5
 """Steps over which the ``*_change_5`` features are taken (1/6 s at 30 Hz)."""
-FEATURE_LOW = np.array([0.0] * 25 + [-10.0] * 6 + [-1.0] * 3 + [0.0] + [-1.0] * 2 + [-1.0]
-                       + [-1.0] * 2 + [-2.0] * 2 + [-1.0] * 3, np.float32)
-FEATURE_HIGH = np.array([1.0] * 25 + [10.0] * 6 + [1.0] * 3 + [1.0] + [1.0] * 2 + [20.0]
-                        + [1.0] * 2 + [2.0] * 2 + [1.0] * 3, np.float32)
+
+
+def _memory_change(e: CardiacEnv, k: int, scale: float = 1.0) -> float:
+    """Change of entry ``k`` of the (μ0, tilt_in, tilt_out) memory over the kept frames, / ``scale``."""
+    mem = e._memory
+    return (mem[-1][k] - mem[0][k]) / scale if scale != 1.0 else mem[-1][k] - mem[0][k]
+
+
+# Bounds (values are clipped into them): grey means in [0, 1]; force / 10 N and torque (N·m) in ±10; tilts,
+# depth and the law's commands in action units (±1); progress in [0, 1]; force error (F − F_ref)/F_ref in
+# [−1, 20]; changes of μ0 in ±1, of the tilts (action units) in ±2; the previous action in ±1.
+FEATURES = FeatureTable([
+    Feature("mu", 0.0, 1.0, lambda e: e._mu, "sub-region mean grey μ_j of Tang's annulus Ω (Eq. 14)", size=N_REGIONS),
+    Feature("mu0", 0.0, 1.0, lambda e: e._mu0, "mean grey μ0 of Ω (Eq. 14)"),
+    Feature("force_x", -10.0, 10.0, lambda e: e._reading.wrench[0] / 10.0, "F/T force x, probe frame, N/10"),
+    Feature("force_y", -10.0, 10.0, lambda e: e._reading.wrench[1] / 10.0, "F/T force y, N/10"),
+    Feature("force_z", -10.0, 10.0, lambda e: e._reading.wrench[2] / 10.0, "F/T force z, N/10"),
+    Feature("torque_x", -10.0, 10.0, lambda e: e._reading.wrench[3], "F/T torque x about the face centre, N·m"),
+    Feature("torque_y", -10.0, 10.0, lambda e: e._reading.wrench[4], "F/T torque y, N·m"),
+    Feature("torque_z", -10.0, 10.0, lambda e: e._reading.wrench[5], "F/T torque z, N·m"),
+    Feature("tilt_inplane", -1.0, 1.0, lambda e: e._cmd.tilt_in / e.max_tilt, "in-plane tilt / max_tilt"),
+    Feature("tilt_outplane", -1.0, 1.0, lambda e: e._cmd.tilt_out / e.max_tilt, "out-of-plane tilt / max_tilt"),
+    Feature("depth_offset", -1.0, 1.0, lambda e: e._cmd.depth / e.max_depth, "depth offset / max_depth"),
+    Feature("progress", 0.0, 1.0, lambda e: e._follower.progress(), "fraction of the episode's paths scanned"),
+    Feature("law_steer", -1.0, 1.0, lambda e: e._law.delta_phi / e.max_tilt_step,
+            "the paper's steering increment for this step (ISC after 2.4.3), action units"),
+    Feature("law_depth", -1.0, 1.0, lambda e: -e._law.delta_z / e.max_depth,
+            "the admittance compensation for this step (Eq. 12), action units"),
+    Feature("force_error", -1.0, 20.0, lambda e: (e._reading.force - e.f_ref) / e.f_ref, "(F − F_ref) / F_ref"),
+    Feature("mu0_change_1", -1.0, 1.0,
+            lambda e: e._memory[-1][0] - e._memory[-2][0] if len(e._memory) > 1 else 0.0, "μ0 change, last step"),
+    Feature("mu0_change_5", -1.0, 1.0, lambda e: _memory_change(e, 0), "μ0 change over the last 5 steps"),
+    Feature("tilt_inplane_change_5", -2.0, 2.0, lambda e: _memory_change(e, 1, e.max_tilt),
+            "in-plane tilt change over the last 5 steps / max_tilt (restarts at each path)"),
+    Feature("tilt_outplane_change_5", -2.0, 2.0, lambda e: _memory_change(e, 2, e.max_tilt),
+            "out-of-plane tilt change over the last 5 steps / max_tilt (restarts at each path)"),
+    Feature("prev_action", -1.0, 1.0, lambda e: e._prev_actions[1], "the previous action (zeros after reset)",
+            size=3),
+])
+"""The ``features`` observation, declared once: names, bounds and how each entry is computed."""
+FEATURE_NAMES: tuple[str, ...] = FEATURES.names
+"""Names of the ``features`` observation entries, in order (see the module docstring)."""
+FEATURE_INDEX = FEATURES.index
+FEATURE_LOW = FEATURES.low
+FEATURE_HIGH = FEATURES.high
 
 
 @dataclass
@@ -124,19 +157,48 @@ class CardiacTask:
     sim: Any
     isc: Any
     paths: list[NDArray[np.float64]]  # each (N, 4, 4) T_world_probe along the path, equal arc length
-    path_lengths: list[float]
     heart_labels: NDArray[np.uint8]
     heart_lut: NDArray[np.bool_] = field(init=False, repr=False)  # (256,) True at the heart's labels
     apex_px: tuple[float, float] = field(init=False)  # the probe's image apex (constant, costly per step)
 
     def __post_init__(self) -> None:
-        self.heart_lut = np.zeros(256, bool)  # ``np.isin(labels, heart_labels)`` as one lookup
-        self.heart_lut[self.heart_labels] = True
+        from rus_gym.ultrasound.metrics import target_lut
+
+        self.heart_lut = target_lut(self.heart_labels)
         self.apex_px = self.sim.probe.apex_px
 
 
 class CardiacEnv(RusEnv):
     """RusCardiac-v0; see the module docstring for the full specification."""
+
+    signals: ClassVar[tuple[Signal, ...]] = (
+        Signal("mu0", "", "higher", "Tang's mean grey value μ0 in Ω (Eq. 14; Fig. 13B)"),
+        Signal("image_quality", "", "higher", "the env's image-quality signal"),
+        Signal("target_visibility", "", "higher", "share of the heart's imaged cross-section seen unshadowed"),
+        Signal("target_angle", "rad", None, "heart centroid angle in the sector"),
+        Signal("steering_angle", "rad", None, "the ISC's desired steering angle Φ (Eq. 15)"),
+        Signal("force", "N", None, "contact force along the beam"),
+        Signal("force_error", "N", None, "F − F_ref"),
+        Signal("tilt_inplane", "rad", None, "accumulated in-plane tilt"),
+        Signal("tilt_outplane", "rad", None, "accumulated out-of-plane tilt"),
+        Signal("depth_offset", "m", None, "depth offset along the beam (positive presses)"),
+        Signal("progress", "", None, "fraction of the episode's paths scanned"),
+        Signal("isc_active", "", None, "whether the ISC acted (μ0 above its gate)"),
+        Signal("in_contact", "", None, "probe in contact with the skin"),
+    )
+    key_metrics: ClassVar[tuple[Metric, ...]] = (
+        Metric("mean_target_visibility", "heart visibility", "", "higher",
+               "share of the heart's imaged cross-section seen unshadowed (the success measure)"),
+        Metric("mean_mu0", "μ0", "", "higher", "Tang's image-quality measure (Eq. 14)"),
+        Metric("force_rmse", "force RMSE", "N", "lower", "RMS of F − F_ref"),
+    )
+    baselines: ClassVar[tuple[Baseline, ...]] = (
+        Baseline("isc_admittance", "the paper's system: ISC + admittance (2.4.3)", ("law_steer", "law_depth")),
+        Baseline("admittance", "ISC off: admittance force control only", ("law_depth",)),
+        Baseline("none", "the visual plan alone: no ISC, no admittance", ()),
+        Baseline("random", "uniform random actions", (), random=True),
+    )
+    law_components: ClassVar[Mapping[str, int]] = {"law_steer": 0, "law_depth": 2}
 
     def __init__(
         self,
@@ -186,7 +248,7 @@ class CardiacEnv(RusEnv):
                   "force": w_force, "action": w_action, "jerk": w_jerk}
         self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
         image_space = gym.spaces.Box(0, 255, (1, 128, 128), np.uint8)
-        feat_space = gym.spaces.Box(FEATURE_LOW, FEATURE_HIGH, (len(FEATURE_NAMES),), np.float32)
+        feat_space = FEATURES.space()
         if self.obs_mode is ObsMode.IMAGE:
             self.observation_space: gym.Space[Any] = image_space
         elif self.obs_mode is ObsMode.FEATURES:
@@ -194,6 +256,7 @@ class CardiacEnv(RusEnv):
         else:
             self.observation_space = gym.spaces.Dict({"image": image_space, "features": feat_space})
         self.dt = 1.0 / CONTROL_HZ
+        self._loop = MultiRateLoop()
 
     # ------------------------------------------------------------------------------------------------------
     # per-subject task
@@ -203,7 +266,7 @@ class CardiacEnv(RusEnv):
 
     def _build_task(self, subject_id: int) -> CardiacTask:
         from rus_gym.anatomy import make_subject
-        from rus_gym.envs.tang_plan import cached_probe_paths
+        from rus_gym.envs.plans.tang import cached_probe_paths
         from rus_gym.ultrasound import Simulator, phased_probe
         from rus_gym.ultrasound.metrics import ObservationRegion
         from rus_gym.world import build_scene
@@ -220,52 +283,19 @@ class CardiacEnv(RusEnv):
         region = ObservationRegion.for_probe(probe, r_min=0.04, r_max=0.12, m=N_REGIONS, margin=np.deg2rad(2.0))
         # the planning stage's sensor noise is a property of the subject's session, not of the episode
         paths = cached_probe_paths(subject_id, scene)
-        lengths = [float(np.sum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1))) for P in paths]
         heart = np.array([label("myocardium"), label("blood")], dtype=np.uint8)
-        return CardiacTask(subject_id=subject_id, scene=scene, sim=sim, isc=region, paths=paths, path_lengths=lengths,
-                           heart_labels=heart)
+        return CardiacTask(subject_id=subject_id, scene=scene, sim=sim, isc=region, paths=paths, heart_labels=heart)
 
     # ------------------------------------------------------------------------------------------------------
     # episode
-    def _path_pose(self, s: float) -> NDArray[np.float64]:
-        """Planned probe pose at arc length ``s`` of the current path (linear in position, slerp in rotation)."""
-        P = self._path
-        cum = self._cum
-        s = _clip(s, 0.0, cum[-1])
-        i = min(max(int(np.searchsorted(cum, s, side="right")) - 1, 0), len(cum) - 2)
-        seg = cum[i + 1] - cum[i]
-        u = 0.0 if seg <= 0 else (s - cum[i]) / seg
-        q = self._path_quats.get(i)
-        if q is None:  # the segment's end quaternions, computed once per path (consecutive steps share them)
-            q = self._path_quats[i] = (quat_from_matrix(P[i][:3, :3]), quat_from_matrix(P[i + 1][:3, :3]))
-        return interpolate_transform(P[i], P[i + 1], u, q0=q[0], q1=q[1])
-
-    def _command_pose(self) -> NDArray[np.float64]:
-        """Eq. 13/16 in the probe frame: planned pose, tilted in and out of plane about the face centre, then
-        pushed along the (tilted) beam by the nominal indentation plus the depth offset."""
-        T = self._path_pose(self._s)
-        R = T[:3, :3] @ roty(self._tilt_in) @ rotx(self._tilt_out)
-        T[:3, :3] = R
-        T[:3, 3] = T[:3, 3] + R[:, 2] * (self._d0 + self._depth)
-        return T
-
-    def _start_path(self, k: int) -> None:
-        task: CardiacTask = self.task
-        self._path_index = k
-        self._path = task.paths[k]
-        self._path_quats: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-        steps = np.linalg.norm(np.diff(self._path[:, :3, 3], axis=0), axis=1)
-        self._cum = np.concatenate([[0.0], np.cumsum(steps)])
-        self._s = 0.0
-        self._tilt_in = 0.0
-        self._tilt_out = 0.0
-        self._depth = 0.0
+    def _start_path(self) -> None:
+        """Start the follower's current path: the probe placed on its first pose at the nominal indentation
+        F_ref / k (Tang 2.4.3: admittance fixes the compensated position at the initial point), at rest."""
+        sc = self.task.scene
+        self._cmd.reset()
         self._memory: list[tuple[float, float, float]] = []  # (μ0, tilt_in, tilt_out) of the last frames
         self._adm.reset()
-        sc = task.scene
-        # the initial point: the probe placed on the planned pose at the nominal indentation F_ref / k
-        # (Tang 2.4.3: admittance fixes the compensated position at the initial point), robot at rest there.
-        T0 = self._command_pose()
+        T0 = self._cmd.pose(self._follower.pose(), self._d0)
         sc.reset()
         res = sc.set_probe_target(T0, max_iter=200)
         sc.reset(q=res.q)
@@ -289,30 +319,27 @@ class CardiacEnv(RusEnv):
         order = list(range(len(task.paths)))
         if self.paths_mode == "one":
             order = [int(self.np_random.integers(len(order)))]
-        self._order = order
-        self._order_pos = 0
+        self._follower = PathFollower(task.paths, self.scan_speed, self.dt)
+        self._cmd = ProbeCommand(self.max_tilt_step, self.max_tilt, self.max_depth)
+        self._follower.begin(order)
         self._prev_actions = np.zeros((2, 3))
         self._history: list[tuple[float, float, float]] = []
-        self._start_path(order[0])
+        self._start_path()
         self._sense()
         return self._info(reward_free=True)
 
     def _sense(self) -> None:
-        """Read force, render the frame at the probe's actual pose, run the paper's laws on it."""
+        """Read the probe, render the frame at its actual pose, run the paper's laws on it."""
         from rus_gym.control.isc import invalid_edge_counts, steering_angle
-        from rus_gym.ultrasound import coupling_from_gaps
 
         task: CardiacTask = self.task
         sc = task.scene
-        self._wrench = sc.probe_wrench()
-        self._force = sc.contact_force_normal()
+        self._reading = reading = ProbeReading.read(sc, task.sim.probe.n_lines)
         T_body_probe = sc.T_body_world @ sc.T_world_probe()
-        gaps = sc.face_gap(task.sim.probe.n_lines)
-        coupling = coupling_from_gaps(gaps)
-        self._frame = task.sim.render(T_body_probe, coupling, force=self._force, t=sc.time)
+        self._frame = task.sim.render(T_body_probe, reading.coupling, force=reading.force, t=sc.time)
         mu, mu0 = task.isc.means(self._frame.bmode)
         self._mu, self._mu0 = mu, mu0
-        self._memory.append((float(mu0), self._tilt_in, self._tilt_out))
+        self._memory.append((float(mu0), self._cmd.tilt_in, self._cmd.tilt_out))
         del self._memory[: -(HISTORY + 1)]
         active = mu0 > MU0_GATE
         if active:
@@ -321,97 +348,67 @@ class CardiacEnv(RusEnv):
         else:
             self._phi = 0.0
         self._isc_active = bool(active)
-        self._in_contact = bool(coupling.mean() > 0.5 or self._force > 0.5)
         # the paper's law for the next step (2.4.3): force first, image second
         # |a − b| <= 1 (one sub-region of imbalance, |Φ| <= α/2) counts as "image at standard": speckle alone
         # flips a single border sub-region between frames, and steering on it would only dither.
-        self._law = coordinate(self._force, self._adm.delta_z, self._phi, self._isc_active,
+        self._law = coordinate(reading.force, self._adm.delta_z, self._phi, self._isc_active,
                                max_steer_step=self.max_tilt_step, phi_tolerance=0.5 * task.isc.alpha + 1e-9)
 
     def _step_task(self, action: NDArray[np.float64], book: RewardBook) -> dict[str, Any]:
+        from rus_gym.ultrasound.metrics import target_view
+
         task: CardiacTask = self.task
-        sc = task.scene
         law = self._law
-        residual = self.action_mode is ActionMode.RESIDUAL
-        steer = (law.delta_phi if residual else 0.0) + action[0] * self.max_tilt_step
-        self._tilt_in = _clip(self._tilt_in + steer, -self.max_tilt, self.max_tilt)
-        self._tilt_out = _clip(self._tilt_out + action[1] * self.max_tilt_step, -self.max_tilt, self.max_tilt)
-        # admittance Δz > 0 retracts; the depth offset > 0 presses (along the beam)
-        self._depth = (-law.delta_z if residual else 0.0) + action[2] * self.max_depth
-        self._s += self.scan_speed * self.dt
-        q_from = sc.q_target
-        q_to = sc.set_probe_target(self._command_pose()).q
-        # Robot target at 30 Hz, interpolated in joint space over the period as an industrial controller's
-        # servo loop does (a jump would excite the joint servos); force read at ~200 Hz: the admittance filter
-        # integrates each force sample.
-        for c, n in enumerate(_FORCE_CHUNKS):
-            sc.set_joint_target(q_from + (c + 1) / len(_FORCE_CHUNKS) * (q_to - q_from))
-            sc.step_control_period(n_substeps=n)
-            self._adm.step(sc.contact_force_normal(), n * sc.model.opt.timestep)
+        self._cmd.apply(action, law.delta_phi, law.delta_z, self.action_mode is ActionMode.RESIDUAL)
+        self._follower.advance()
+        # robot target at 30 Hz interpolated over the period; the admittance filter integrates each ~200 Hz
+        # force sample
+        self._loop.run(task.scene, self._cmd.pose(self._follower.pose(), self._d0), self._adm.step)
         path_end = False
-        if self._s >= self._cum[-1]:
-            self._order_pos += 1
-            if self._order_pos < len(self._order):
-                self._start_path(self._order[self._order_pos])
+        if self._follower.path_done():
+            if self._follower.next_path():
+                self._start_path()
             else:
                 path_end = True
         self._sense()
         # reward terms
-        fr = self._frame
-        heart = task.heart_lut[fr.labels]
-        rows = heart.sum(axis=1)  # heart pixels per row (and below per column): the centroid without np.nonzero
-        n_heart = int(rows.sum())
-        vis = float((heart & fr.visible).sum() / n_heart) if n_heart else 0.0
-        if n_heart:
-            cols = heart.sum(axis=0)
-            # exact integer moments over the count: the same float64 means as those of np.nonzero's indices
-            r_mean = float(int(rows @ np.arange(rows.size))) / n_heart
-            c_mean = float(int(cols @ np.arange(cols.size))) / n_heart
-            apex = task.apex_px
-            theta_c = float(np.arctan2(c_mean - apex[1], r_mean - apex[0]))
-            centring = max(0.0, 1.0 - abs(theta_c) / (task.sim.probe.sector / 2))
-        else:
-            theta_c, centring = 0.0, 0.0
-        self._visibility, self._theta_c = vis, theta_c
-        f_err = (self._force - self.f_ref) / self.f_ref
+        view = target_view(self._frame.labels, self._frame.visible, task.heart_lut, task.apex_px,
+                           task.sim.probe.sector / 2)
+        vis = view.visibility
+        self._visibility = vis
+        self._theta_c = view.angle if view.area_px else 0.0
+        f_err = (self._reading.force - self.f_ref) / self.f_ref
         a2 = self._prev_actions
         jerk = action - 2 * a2[1] + a2[0]
         self._prev_actions = np.stack([a2[1], action])
         w = self.w
         book.add("quality", w["quality"] * self._mu0)
         book.add("visibility", w["visibility"] * vis)
-        book.add("centring", w["centring"] * vis * centring)
+        book.add("centring", w["centring"] * vis * view.centring)
         book.add("force", -w["force"] * f_err**2)
         book.add("action", -w["action"] * float(action @ action) / 3.0)
         book.add("jerk", -w["jerk"] * float(jerk @ jerk) / 3.0)
-        self._history.append((self._force, self._tilt_in, self._mu0))
+        self._history.append((self._reading.force, self._cmd.tilt_in, self._mu0))
         info = self._info()
         info["path_end"] = path_end
         return info
 
-    def _progress(self) -> float:
-        """Fraction of the episode's path length (all its paths) scanned so far, in [0, 1]."""
-        lengths = self.task.path_lengths
-        total = float(sum(lengths[k] for k in self._order))
-        done = sum(lengths[k] for k in self._order[: self._order_pos])
-        return _clip((done + min(self._s, self._cum[-1])) / max(total, 1e-9), 0.0, 1.0)
-
     def _info(self, reward_free: bool = False) -> dict[str, Any]:
-        progress = self._progress()
         T = self.task.scene.T_world_probe()
+        force = self._reading.force
         info: dict[str, Any] = {
             "mu0": self._mu0,
             "image_quality": self._mu0,
             "steering_angle": self._phi,
             "isc_active": self._isc_active,
-            "force": self._force,
-            "force_error": self._force - self.f_ref,
-            "in_contact": self._in_contact,
-            "tilt_inplane": self._tilt_in,
-            "tilt_outplane": self._tilt_out,
-            "depth_offset": self._depth,
-            "progress": progress,
-            "path_index": self._path_index,
+            "force": force,
+            "force_error": force - self.f_ref,
+            "in_contact": self._reading.in_contact,
+            "tilt_inplane": self._cmd.tilt_in,
+            "tilt_outplane": self._cmd.tilt_out,
+            "depth_offset": self._cmd.depth,
+            "progress": self._follower.progress(),
+            "path_index": self._follower.index,
             "probe_position": T[:3, 3].copy(),
             "coordination": self._law.mode.value,
         }
@@ -424,27 +421,7 @@ class CardiacEnv(RusEnv):
         img = self._frame.bmode[None].copy()
         if self.obs_mode is ObsMode.IMAGE:
             return img
-        info_law = self._law
-        f = np.empty(len(FEATURE_NAMES), np.float32)
-        f[:N_REGIONS] = self._mu
-        f[N_REGIONS] = self._mu0
-        w = self._wrench
-        f[25:28] = w[:3] / 10.0
-        f[28:31] = w[3:]
-        f[31] = self._tilt_in / self.max_tilt
-        f[32] = self._tilt_out / self.max_tilt
-        f[33] = self._depth / self.max_depth
-        f[34] = self._progress()
-        f[35] = info_law.delta_phi / self.max_tilt_step
-        f[36] = -info_law.delta_z / self.max_depth
-        f[37] = (self._force - self.f_ref) / self.f_ref
-        mem = self._memory
-        f[38] = mem[-1][0] - mem[-2][0] if len(mem) > 1 else 0.0
-        f[39] = mem[-1][0] - mem[0][0]
-        f[40] = (mem[-1][1] - mem[0][1]) / self.max_tilt
-        f[41] = (mem[-1][2] - mem[0][2]) / self.max_tilt
-        f[42:45] = self._prev_actions[1]  # the previous action (the jerk term's history)
-        np.clip(f, FEATURE_LOW, FEATURE_HIGH, out=f)
+        f = FEATURES.vector(self)
         if self.obs_mode is ObsMode.FEATURES:
             return f
         return {"image": img, "features": f}
@@ -468,40 +445,12 @@ class CardiacEnv(RusEnv):
     # ------------------------------------------------------------------------------------------------------
     # pictures
     def _render_frame(self) -> NDArray[np.uint8]:
-        """B-mode frame (left), force and steering strip (bottom), scene view (right)."""
-        import cv2
-
-        size = 256
-        bm = cv2.resize(self._frame.bmode, (size, size), interpolation=cv2.INTER_LINEAR)
-        left = cv2.cvtColor(bm, cv2.COLOR_GRAY2RGB)
-        path = self._path[:, :3, 3]
-        scene_img = self.task.scene.render_rgb(320, 240, path=path)
-        right = cv2.resize(scene_img, (int(size * 320 / 240), size))
-        top = np.concatenate([left, right], axis=1)
-        strip = np.full((96, top.shape[1], 3), 255, np.uint8)
-        hist = self._history[-top.shape[1]:]
-        if len(hist) > 1:
-            h = np.array(hist)
-            xs = np.linspace(0, top.shape[1] - 1, len(h)).astype(np.int32)
-            fy = (90 - np.clip(h[:, 0] / (2 * self.f_ref), 0, 1) * 84).astype(np.int32)
-            ty = (48 - np.clip(h[:, 1] / self.max_tilt, -1, 1) * 42).astype(np.int32)
-            cv2.polylines(strip, [np.stack([xs, fy], 1)], False, (200, 40, 40), 1)
-            cv2.polylines(strip, [np.stack([xs, ty], 1)], False, (40, 90, 200), 1)
-        cv2.putText(strip, f"F {self._force:4.1f} N", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (200, 40, 40), 1)
-        cv2.putText(strip, f"tilt {np.rad2deg(self._tilt_in):+5.1f} deg", (90, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    (40, 90, 200), 1)
-        cv2.putText(strip, f"mu0 {self._mu0:.3f}", (210, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-        return np.concatenate([top, strip], axis=0)
-
-
-def _clip(x: float, lo: float, hi: float) -> float:
-    """``float(np.clip(x, lo, hi))`` of a scalar without numpy's call overhead, with numpy's rules for NaN
-    (kept) and ties (``x`` is kept, so ``-0.0`` clipped at ``0.0`` stays ``-0.0``)."""
-    if x != x:
-        return float(x)
-    m = x if x >= lo else lo
-    return float(m if m <= hi else hi)
-
-
-# 17 physics substeps of a 30 Hz period in 6 force samples (≈ 180 Hz; the paper reads force at 200 Hz)
-_FORCE_CHUNKS = (3, 3, 3, 3, 3, 2)
+        """B-mode frame (left), scene view with the path (right), force and in-plane tilt strip (bottom)."""
+        hist = np.array(self._history).reshape(-1, 3)
+        scene_img = self.task.scene.render_rgb(320, 240, path=self._follower.path[:, :3, 3])
+        traces = [Trace(hist[:, 0], 0.0, 2 * self.f_ref, 90, 84, (200, 40, 40)),
+                  Trace(hist[:, 1], -self.max_tilt, self.max_tilt, 90, 84, (40, 90, 200))]
+        labels = [Label(f"F {self._reading.force:4.1f} N", 4, (200, 40, 40)),
+                  Label(f"tilt {np.rad2deg(self._cmd.tilt_in):+5.1f} deg", 90, (40, 90, 200)),
+                  Label(f"mu0 {self._mu0:.3f}", 210, (0, 0, 0))]
+        return composite_frame(self._frame.bmode, scene_img, traces, labels)

@@ -18,6 +18,7 @@ increasing column (the probe's +x). Pixels are ``(row, col)``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,6 +34,8 @@ __all__ = [
     "quality_score",
     "snr_db",
     "target_centring_angle",
+    "target_lut",
+    "target_view",
     "target_visibility",
 ]
 
@@ -210,10 +213,75 @@ def cnr(image: ArrayLike, target_mask: ArrayLike, background_mask: ArrayLike) ->
     return float(abs(mt - mb) / den) if den > 0 else float("inf")
 
 
+def target_lut(target: int | Sequence[int] | ArrayLike) -> NDArray[np.bool_]:
+    """A 256-entry lookup, True at the target's labels (a target may be several tissues: myocardium and blood
+    are the heart)."""
+    lut = np.zeros(256, bool)
+    lut[np.atleast_1d(np.asarray(target, dtype=np.int64))] = True
+    return lut
+
+
+@dataclass(frozen=True)
+class TargetView:
+    """How a frame shows its target (from the ground-truth label image)."""
+
+    visibility: float
+    """Fraction of the target's imaged cross-section that is coupled, in view and not shadowed, in [0, 1]."""
+    angle: float
+    """Angle (rad) at the image apex between the probe axis (image down) and the target's centroid, positive
+    towards +col; NaN when the target is not in the image or no apex was given."""
+    centring: float
+    """``max(0, 1 − |angle| / half_sector)``; 0 without the target (or without ``half_sector``)."""
+    area_px: int
+    """Target pixels in the frame."""
+    visible_px: int
+    """Of those, the ones coupled, in view and not shadowed."""
+
+
+def target_view(
+    labels: ArrayLike,
+    visible: ArrayLike,
+    target: int | Sequence[int] | NDArray[np.bool_],
+    apex: tuple[float, float] | None = None,
+    half_sector: float | None = None,
+) -> TargetView:
+    """The target's visibility, centroid angle and centring in one frame — the one implementation the envs'
+    rewards, their info and :func:`target_visibility` share.
+
+    ``target``: a label, several labels, or a :func:`target_lut`. ``apex``: the polar centre (row, col) of the
+    image. The centroid comes from integer moments over the target's pixel count, which gives the same float64
+    means as ``np.nonzero``'s indices without building them.
+    """
+    lab = np.asarray(labels)
+    vis = np.asarray(visible, dtype=bool)
+    if lab.shape != vis.shape or lab.ndim != 2:
+        raise ValueError(f"labels {lab.shape} and visible {vis.shape} must be 2-D images of the same shape")
+    if isinstance(target, np.ndarray) and target.dtype == bool:
+        lut = target
+    else:
+        lut = target_lut(target)
+    tgt = lut[lab] if lab.dtype == np.uint8 else np.isin(lab, np.flatnonzero(lut))
+    rows = tgt.sum(axis=1)
+    n = int(rows.sum())
+    if n == 0:
+        return TargetView(0.0, float("nan"), 0.0, 0, 0)
+    seen = (tgt & vis).sum()
+    visibility = float(seen / n)
+    angle, centring = float("nan"), 0.0
+    if apex is not None:
+        cols = tgt.sum(axis=0)
+        r_mean = float(int(rows @ np.arange(rows.size))) / n
+        c_mean = float(int(cols @ np.arange(cols.size))) / n
+        angle = float(np.arctan2(c_mean - apex[1], r_mean - apex[0]))
+        if half_sector is not None:
+            centring = max(0.0, 1.0 - abs(angle) / half_sector)
+    return TargetView(visibility, angle, centring, n, int(seen))
+
+
 def target_visibility(
     labels: ArrayLike,
     visible: ArrayLike,
-    target: int,
+    target: int | Sequence[int],
     section_labels: ArrayLike | None = None,
     pixel_ratio: float = 1.0,
 ) -> float:
@@ -222,39 +290,31 @@ def target_visibility(
     Args:
         labels: the frame's ground-truth labels (``Frame.labels``).
         visible: the frame's not-shadowed, coupled, in-view mask (``Frame.visible``).
-        target: the target tissue label.
+        target: the target tissue label (or labels).
         section_labels: labels of the whole image plane (``Simulator.plane_labels``), to count the parts of
-            the cross-section outside the field of view; default ``labels`` (only the imaged part counts).
+            the cross-section outside the field of view; default ``labels`` (only the imaged part counts, as
+            :func:`target_view`).
         pixel_ratio: area of a ``section_labels`` pixel over that of a ``labels`` pixel.
 
     Returns 0 when the plane does not cut the target.
     """
-    lab = np.asarray(labels)
-    vis = np.asarray(visible, dtype=bool)
-    if lab.shape != vis.shape:
-        raise ValueError(f"labels {lab.shape} and visible {vis.shape} must have the same shape")
-    tgt = lab == int(target)
-    total = (
-        float(tgt.sum())
-        if section_labels is None
-        else float((np.asarray(section_labels) == int(target)).sum())
-    )
-    total *= 1.0 if section_labels is None else check_range("pixel_ratio", pixel_ratio, 1e-6, 1e6)
+    view = target_view(labels, visible, target)
+    if section_labels is None:
+        return view.visibility
+    total = float(np.isin(np.asarray(section_labels), np.atleast_1d(target)).sum())
+    total *= check_range("pixel_ratio", pixel_ratio, 1e-6, 1e6)
     if total == 0:
         return 0.0
-    return float(min((tgt & vis).sum() / total, 1.0))
+    return float(min(view.visible_px / total, 1.0))
 
 
-def target_centring_angle(labels: ArrayLike, target: int, center: tuple[float, float]) -> float:
+def target_centring_angle(labels: ArrayLike, target: int | Sequence[int], center: tuple[float, float]) -> float:
     """Angle (rad) at the polar ``center`` (row, col) between the probe axis (image down) and the target's
-    centroid, positive towards +col; NaN when the target is not in the image."""
+    centroid, positive towards +col; NaN when the target is not in the image (:func:`target_view`)."""
     lab = np.asarray(labels)
     if lab.ndim != 2:
         raise ValueError(f"labels must be 2-D, got shape {lab.shape}")
-    r, c = np.nonzero(lab == int(target))
-    if r.size == 0:
-        return float("nan")
-    return float(np.arctan2(c.mean() - center[1], r.mean() - center[0]))
+    return target_view(lab, np.ones(lab.shape, bool), target, apex=center).angle
 
 
 def confidence_map(

@@ -143,7 +143,7 @@ def scene():
 def test_tang_adjustment_recovers_a_shoulder_a_start_pose_misses(scene):
     """A camera start pose 25 cm towards the feet sees the hips but not the shoulders' left end; the
     adjustment finds A–D and converges where the nominal start converges."""
-    from rus_gym.envs.tang_plan import TANG_KEYPOINTS, initial_camera_pose, plan_on_scene
+    from rus_gym.envs.plans.tang import TANG_KEYPOINTS, initial_camera_pose, plan_on_scene
 
     T_nominal = initial_camera_pose(scene, np.random.default_rng(0), jitter_pos=0.0, jitter_rot=0.0)
     T0 = T_nominal.copy()
@@ -164,7 +164,7 @@ def test_tang_adjustment_recovers_a_shoulder_a_start_pose_misses(scene):
 
 def test_tang_adjustment_without_a_reachable_view_names_what_it_tried(scene):
     """A start pose 1.5 m beside the couch: nothing is in view and the arm reaches none of the search poses."""
-    from rus_gym.envs.tang_plan import initial_camera_pose, plan_on_scene
+    from rus_gym.envs.plans.tang import initial_camera_pose, plan_on_scene
 
     T0 = initial_camera_pose(scene, np.random.default_rng(0))
     T0[:3, 3] += scene.T_world_body[:3, 0] * 1.5

@@ -168,7 +168,6 @@ def plan_on_scene(scene: Scene, rng: np.random.Generator, *, n_views: int = PLAN
 PLAN_VERSION = "tang-plan-2"
 """Version of what a cached plan holds: bump it with any change to the planning stage that changes its output
 (pipeline steps, sensor models, the scene's layout); a change that only makes planning faster keeps it."""
-_MEMO: dict[tuple[int, str], list[NDArray[np.float64]]] = {}
 
 
 def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None,
@@ -197,31 +196,20 @@ def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None,
 
 
 def cached_probe_paths(subject_id: int, scene: Scene) -> list[NDArray[np.float64]]:
-    """The planned probe paths (each N×4×4 ``T_world_probe``) of a subject, planned once and cached.
+    """The planned probe paths (each N×4×4 ``T_world_probe``) of a subject, planned once and cached
+    (:func:`rus_gym.envs.plans.cached_paths`, keyed by :func:`plan_key`).
 
-    Planning costs seconds, so the plan of a subject is computed once (sensor noise seeded by the subject id;
-    the registration runs single-threaded, so planning is bit-reproducible), kept in memory and on disk under
-    the cache root (``$RUS_GYM_CACHE`` or ``~/.cache/rus_gym``, ``plans/``) with a digest, keyed by
-    :func:`plan_key` (the plan's inputs, not the planner's source files). A damaged file is rebuilt. Every
-    env, process and run then scans the same paths.
+    The planning stage's sensor noise is seeded by the subject id (a property of the subject's session, not of
+    an episode) and the registration runs single-threaded, so planning is bit-reproducible: every env,
+    process and run scans the same paths, and a fresh cache plans them to the same bytes.
     """
-    from rus_gym.anatomy.cache import cache_dir, load_arrays, save_arrays
-    from rus_gym.errors import CorruptFileError
+    from rus_gym.envs.plans import cached_paths
 
-    key = plan_key(subject_id, scene)
-    memo = _MEMO.get((subject_id, key))
-    if memo is not None:
-        return memo
-    path = cache_dir() / "plans" / f"tang_{subject_id}_{key}.npz"
-    try:
-        arrays = load_arrays(path)
-        paths = [arrays[f"path_{k}"] for k in range(len(arrays))]
-    except (FileNotFoundError, CorruptFileError, KeyError):
+    def plan() -> list[NDArray[np.float64]]:
         try:
             planned = plan_on_scene(scene, np.random.default_rng(subject_id))
         except KeypointsNotSeenError as exc:
             raise exc.with_subject(subject_id) from None
-        paths = [np.ascontiguousarray(p.poses.T_ref_probe) for p in planned.plan.paths]
-        save_arrays(path, {f"path_{k}": P for k, P in enumerate(paths)})
-    _MEMO[(subject_id, key)] = paths
-    return paths
+        return [p.poses.T_ref_probe for p in planned.plan.paths]
+
+    return cached_paths("tang", subject_id, plan_key(subject_id, scene), plan)

@@ -1,0 +1,182 @@
+"""The parts of a scan that every environment shares: following planned probe poses, commanding the probe's
+tilt and depth, and the multi-rate control loop over MuJoCo.
+
+* :class:`PathFollower` — advance along planned paths (each ``N×4×4`` ``T_world_probe`` at equal arc length)
+  at a constant speed, over several paths in a given (e.g. boustrophedon) order; the pose at the current arc
+  length (linear in position, slerp in rotation) and the progress over all of the episode's paths.
+* :class:`ProbeCommand` — the agent's and the law's increments of in-plane tilt, out-of-plane tilt and depth,
+  with their limits, in residual (added to the paper's law) or absolute (instead of it) mode, and the probe
+  pose they command from a planned pose (Tang Eq. 13/16 in the probe frame).
+* :class:`MultiRateLoop` — one control period: the robot target moves at 30 Hz and is interpolated in joint
+  space over the period (as an industrial controller's servo loop does), force is sampled at ~200 Hz for the
+  force law, MuJoCo steps at 510 Hz underneath (Tang section 3; DESIGN.md "Rates").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rus_gym.geometry import interpolate_transform, quat_from_matrix, rotx, roty
+
+if TYPE_CHECKING:
+    from rus_gym.world.scene import Scene
+
+__all__ = ["CONTROL_HZ", "FORCE_CHUNKS", "FORCE_HZ", "IMAGE_HZ", "MultiRateLoop", "PathFollower", "ProbeCommand",
+           "clip_scalar", "path_length"]
+
+CONTROL_HZ = 30.0
+"""Robot target update rate (Tang section 3); one env step is one control period."""
+FORCE_HZ = 200.0
+"""Force read-out rate of the paper's force loop."""
+IMAGE_HZ = 50.0
+"""Ultrasound frame rate; of the one or two frames of a control period only the latest is rendered."""
+FORCE_CHUNKS = (3, 3, 3, 3, 3, 2)
+"""17 physics substeps of a 30 Hz period in 6 force samples (≈ 180 Hz; the paper reads force at 200 Hz)."""
+
+FloatArray = NDArray[np.float64]
+
+
+def clip_scalar(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` of a scalar without numpy's call overhead, with numpy's rules for NaN
+    (kept) and ties (``x`` is kept, so ``-0.0`` clipped at ``0.0`` stays ``-0.0``)."""
+    if x != x:
+        return float(x)
+    m = x if x >= lo else lo
+    return float(m if m <= hi else hi)
+
+
+def path_length(path: FloatArray) -> float:
+    """Arc length of a pose path (N×4×4), m."""
+    return float(np.sum(np.linalg.norm(np.diff(path[:, :3, 3], axis=0), axis=1)))
+
+
+class PathFollower:
+    """Advance along planned probe paths at ``speed`` (m/s) per control period ``dt``.
+
+    ``paths``: each an ``N×4×4`` array of poses at equal arc length. :meth:`begin` starts an episode over
+    the paths in ``order``; :meth:`advance` moves the arc length on; :meth:`path_done` says whether the
+    current path is finished and :meth:`next_path` moves to the next one of the order.
+    """
+
+    def __init__(self, paths: Sequence[FloatArray], speed: float, dt: float):
+        if not paths:
+            raise ValueError("paths=[] is empty; allowed: at least one planned path")
+        self.paths = list(paths)
+        self.lengths = [path_length(P) for P in self.paths]
+        self.speed = float(speed)
+        self.dt = float(dt)
+        self.order: list[int] = [0]
+        self.order_pos = 0
+        self.index = 0
+        self.s = 0.0
+
+    def begin(self, order: Sequence[int]) -> None:
+        """Start the episode's paths in ``order`` (indices into ``paths``) at the start of the first."""
+        self.order = [int(k) for k in order]
+        self.order_pos = 0
+        self.start_path(self.order[0])
+
+    def start_path(self, k: int) -> None:
+        self.index = k
+        self.path = self.paths[k]
+        self._quats: dict[int, tuple[FloatArray, FloatArray]] = {}
+        steps = np.linalg.norm(np.diff(self.path[:, :3, 3], axis=0), axis=1)
+        self.cum = np.concatenate([[0.0], np.cumsum(steps)])
+        self.s = 0.0
+
+    def advance(self) -> None:
+        """Move the arc length on by one control period."""
+        self.s += self.speed * self.dt
+
+    def path_done(self) -> bool:
+        return bool(self.s >= self.cum[-1])
+
+    def next_path(self) -> bool:
+        """Move to the next path of the order (True), or report that the order is done (False)."""
+        self.order_pos += 1
+        if self.order_pos < len(self.order):
+            self.start_path(self.order[self.order_pos])
+            return True
+        return False
+
+    def pose(self) -> FloatArray:
+        """Planned pose at the current arc length (linear in position, slerp in rotation)."""
+        P = self.path
+        cum = self.cum
+        s = clip_scalar(self.s, 0.0, cum[-1])
+        i = min(max(int(np.searchsorted(cum, s, side="right")) - 1, 0), len(cum) - 2)
+        seg = cum[i + 1] - cum[i]
+        u = 0.0 if seg <= 0 else (s - cum[i]) / seg
+        q = self._quats.get(i)
+        if q is None:  # the segment's end quaternions, computed once per path (consecutive steps share them)
+            q = self._quats[i] = (quat_from_matrix(P[i][:3, :3]), quat_from_matrix(P[i + 1][:3, :3]))
+        return interpolate_transform(P[i], P[i + 1], u, q0=q[0], q1=q[1])
+
+    def progress(self) -> float:
+        """Fraction of the episode's path length (all its paths) scanned so far, in [0, 1]."""
+        lengths = self.lengths
+        total = float(sum(lengths[k] for k in self.order))
+        done = sum(lengths[k] for k in self.order[: self.order_pos])
+        return clip_scalar((done + min(self.s, self.cum[-1])) / max(total, 1e-9), 0.0, 1.0)
+
+
+class ProbeCommand:
+    """The probe's accumulated in-plane tilt (about probe y), out-of-plane tilt (about probe x) and depth
+    offset along the beam (positive presses), from the agent's action in ``[−1, 1]³`` and the paper's law.
+
+    Per step: ``tilt_in += law_steer·[residual] + a₀·max_tilt_step`` and ``tilt_out += a₁·max_tilt_step``,
+    each limited to ±``max_tilt``; ``depth = −law_dz·[residual] + a₂·max_depth`` (the law's Δz > 0 retracts).
+    """
+
+    def __init__(self, max_tilt_step: float, max_tilt: float, max_depth: float):
+        self.max_tilt_step = float(max_tilt_step)
+        self.max_tilt = float(max_tilt)
+        self.max_depth = float(max_depth)
+        self.reset()
+
+    def reset(self) -> None:
+        self.tilt_in = 0.0
+        self.tilt_out = 0.0
+        self.depth = 0.0
+
+    def apply(self, action: FloatArray, law_steer: float, law_dz: float, residual: bool) -> None:
+        steer = (law_steer if residual else 0.0) + action[0] * self.max_tilt_step
+        self.tilt_in = clip_scalar(self.tilt_in + steer, -self.max_tilt, self.max_tilt)
+        self.tilt_out = clip_scalar(self.tilt_out + action[1] * self.max_tilt_step, -self.max_tilt, self.max_tilt)
+        self.depth = (-law_dz if residual else 0.0) + action[2] * self.max_depth
+
+    def pose(self, T_planned: FloatArray, indentation: float) -> FloatArray:
+        """Eq. 13/16 in the probe frame: ``T_planned`` tilted in and out of plane about the face centre, then
+        pushed along the (tilted) beam by ``indentation`` plus the depth offset. Modifies and returns it."""
+        T = T_planned
+        R = T[:3, :3] @ roty(self.tilt_in) @ rotx(self.tilt_out)
+        T[:3, :3] = R
+        T[:3, 3] = T[:3, 3] + R[:, 2] * (indentation + self.depth)
+        return T
+
+
+class MultiRateLoop:
+    """One control period of ``scene``: IK to the commanded probe pose, the joint target interpolated over
+    the period in ``chunks`` of physics substeps, and the contact force read after each chunk."""
+
+    def __init__(self, chunks: Sequence[int] = FORCE_CHUNKS):
+        if not chunks or any(int(n) < 1 for n in chunks):
+            raise ValueError(f"chunks={chunks!r}; allowed: a non-empty list of substep counts >= 1")
+        self.chunks = tuple(int(n) for n in chunks)
+
+    def run(self, scene: Scene, T_world_probe: FloatArray,
+            on_force: Callable[[float, float], object] | None = None) -> None:
+        """Move ``scene`` towards ``T_world_probe`` over one period; ``on_force(force_N, dt_s)`` gets each
+        force sample and the time it covers (its return value is ignored)."""
+        q_from = scene.q_target
+        q_to = scene.set_probe_target(T_world_probe).q
+        n_chunks = len(self.chunks)
+        for c, n in enumerate(self.chunks):
+            scene.set_joint_target(q_from + (c + 1) / n_chunks * (q_to - q_from))
+            scene.step_control_period(n_substeps=n)
+            if on_force is not None:
+                on_force(scene.contact_force_normal(), n * scene.model.opt.timestep)
