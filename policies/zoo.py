@@ -29,6 +29,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 from rus_gym.errors import CorruptFileError, UnknownNameError
 
+from .normalize import normalized_predict
+
 __all__ = ["ZOO_DIR", "ZooEntry", "available", "detect_algo", "entry", "load", "load_file"]
 
 ZOO_DIR: Final[Path] = Path(__file__).resolve().parent / "zoo"
@@ -164,15 +166,7 @@ def _read_normalizer(path: Path) -> VecNormalize:
 def _normalize_inputs(model: BaseAlgorithm, vecnorm: VecNormalize) -> None:
     """Make ``model.predict`` take raw observations: it normalises them with the training statistics
     first (as the VecNormalize wrapper did during training). ``model.obs_normalizer`` holds them."""
-    raw_predict = model.predict
-
-    def predict(
-        observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = False
-    ) -> Any:
-        return raw_predict(vecnorm.normalize_obs(observation), state, episode_start, deterministic)
-
-    predict.__doc__ = raw_predict.__doc__
-    setattr(model, "predict", predict)  # noqa: B010  (an instance attribute shadows the method)
+    setattr(model, "predict", normalized_predict(model.predict, vecnorm))  # noqa: B010  (shadows the method)
     setattr(model, "obs_normalizer", vecnorm)  # noqa: B010
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from eval.compare import register_policy
+from rus_gym.envs.base import Baseline, Metric, Signal
 from rus_gym.errors import SubjectSetupError
 
 LENGTH = 12
@@ -29,6 +30,21 @@ F_REF = 5.0
 
 class ToyRusEnv(gym.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
+    # what a plug-in env declares for evaluation (as rus_gym's envs do)
+    signals: ClassVar[tuple[Signal, ...]] = (
+        Signal("steering_angle", "rad", None),
+        Signal("image_quality", "", "higher"),
+        Signal("target_visibility", "", "higher"),
+        Signal("mu0", "", "higher"),
+        Signal("force", "N", None),
+        Signal("force_error", "N", None),
+        Signal("progress", "", None),
+    )
+    key_metrics: ClassVar[tuple[Metric, ...]] = (
+        Metric("mean_target_visibility", "target visibility", "", "higher", "share of the target seen"),
+        Metric("force_rmse", "force RMSE", "N", "lower"),
+    )
+    baselines: ClassVar[tuple[Baseline, ...]] = (Baseline("admittance", "a law (for routing tests)"),)
 
     def __init__(
         self,

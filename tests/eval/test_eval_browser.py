@@ -54,13 +54,16 @@ def test_report_html_renders_in_headless_chromium(tmp_path, chromium_paths, chro
         assert driver.title.startswith("EvalToyRus-v0")
         tables = driver.find_elements(By.TAG_NAME, "table")
         assert len(tables) == expected_tables >= 4
-        assert tables[1].find_element(By.TAG_NAME, "caption").text.startswith("Mean over episodes")
-        assert len(tables[1].find_elements(By.CSS_SELECTOR, "tbody tr")) > 5
+        # the headline (the env's key measures with verdicts) opens the report, then the run and the summary
+        assert tables[0].find_element(By.TAG_NAME, "caption").text.startswith("Key measures of EvalToyRus-v0")
+        assert "better" in tables[0].text or "worse" in tables[0].text or "no significant" in tables[0].text
+        assert tables[2].find_element(By.TAG_NAME, "caption").text.startswith("Mean over episodes")
+        assert len(tables[2].find_elements(By.CSS_SELECTOR, "tbody tr")) > 5
         images = driver.execute_script(
             "return Array.from(document.images).map(i => [i.complete, i.naturalWidth, i.naturalHeight, "
             "i.src.slice(0, 22)]);"
         )
-        assert len(images) == 4
+        assert len(images) == 5  # the headline chart and the four figures
         for complete, width, height, src in images:
             assert complete and width > 0 and height > 0
             assert src == "data:image/png;base64,"

@@ -25,6 +25,7 @@ from eval.compare import (
     resolve_subjects,
     run_compare,
 )
+from eval.compare_report import display_unit
 from rus_gym.errors import UnknownNameError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -77,7 +78,11 @@ def test_results_json_schema(run):
         "per_subject",
         "units",
     } <= set(r)
-    assert r["schema_version"] == 1
+    assert r["schema_version"] == 2
+    # what the env declared: its key metrics (in order, first), their direction, every metric's unit
+    assert [k["name"] for k in r["key_metrics"]] == ["mean_target_visibility", "force_rmse"]
+    assert r["metrics"][:2] == ["mean_target_visibility", "force_rmse"]
+    assert r["better"]["force_rmse"] == "lower" and r["better"]["mean_image_quality"] == "higher"
     assert r["env"]["id"] == "EvalToyRus-v0" and r["env"]["version"] == 0 and r["env"]["kwargs"] == {}
     assert isinstance(r["env"]["rus_gym_version"], str)
     assert r["subjects"] == [7, 8] and r["seeds"] == [3, 4] and r["seed"] == 3
@@ -88,7 +93,7 @@ def test_results_json_schema(run):
     assert r["units"]["mean_force"] == "N" and r["units"]["mean_steering_angle"] == "rad"
     assert r["units"]["return"] == "" and set(r["units"]) == set(r["metrics"])
     metrics = r["metrics"]
-    assert metrics[:3] == ["return", "length", "terminated"]
+    assert metrics[:5] == ["mean_target_visibility", "force_rmse", "return", "length", "terminated"]
     assert {
         "force_rmse",
         "mean_image_quality",
@@ -144,6 +149,7 @@ def test_report_files_exist_and_nothing_else_is_left(run):
         "report.md",
         "report.html",
         rp.MARKER_FILE,
+        "figures/headline.png",
         "figures/along_path.png",
         "figures/force.png",
         "figures/montage.png",
@@ -194,13 +200,18 @@ def test_markdown_numbers_equal_results_json(run):
     head, rows = tables["Mean over episodes [95% bootstrap CI]"]
     assert head == ["metric", "unit", *POLICIES]
     assert [row[0] for row in rows] == r["metrics"]
-    assert [row[1] for row in rows] == [r["units"][m] for m in r["metrics"]]
+    # SI in results.json, angles in degrees (lengths in mm) at the report's edge
+    assert [row[1] for row in rows] == [display_unit(r["units"][m])[0] for m in r["metrics"]]
+    assert r["units"]["mean_steering_angle"] == "rad" and dict((row[0], row[1]) for row in rows)[
+        "mean_steering_angle"] == "deg"
     for row in rows:
+        k = display_unit(r["units"][row[0]])[1]
         for name, cell in zip(POLICIES, row[2:]):
             s = r["summary"][name][row[0]]
             mean, lo, hi = _estimate(cell)
-            assert _same(mean, s["mean"]) and _same(lo, s["ci95"][0]) and _same(hi, s["ci95"][1]), (name, row)
-            assert cell == rp.fmt_estimate(s["mean"], *s["ci95"])
+            sc = [None if v is None else v * k for v in (s["mean"], *s["ci95"])]
+            assert _same(mean, sc[0]) and _same(lo, sc[1]) and _same(hi, sc[2]), (name, row)
+            assert cell == rp.fmt_estimate(*sc)
     caption = next(c for c in tables if c.startswith("Difference to the baseline toy_zero"))
     assert "paired by (subject, seed)" in caption
     head, rows = tables[caption]
@@ -208,11 +219,14 @@ def test_markdown_numbers_equal_results_json(run):
     comp = {(c["policy"], c["metric"]): c for c in r["comparisons"]}
     assert [row[0] for row in rows] == r["metrics"]
     for row in rows:
+        k = display_unit(r["units"][row[0]])[1]
         for name, cell in zip(POLICIES[1:], row[2:]):
             c = comp[(name, row[0])]
             d, lo, hi = _estimate(cell)
-            assert _same(d, c["diff_mean"]) and _same(lo, c["ci95"][0]) and _same(hi, c["ci95"][1])
-    for metric in ("return", "mean_image_quality", "mean_target_visibility", "force_rmse"):
+            assert _same(d, k * c["diff_mean"]) and _same(lo, k * c["ci95"][0]) and _same(hi, k * c["ci95"][1])
+    # one per-subject table per key metric the env declares, and the return
+    assert not any(c.startswith("mean_image_quality per subject") for c in tables)
+    for metric in ("mean_target_visibility", "force_rmse", "return"):
         unit = " [N]" if metric == "force_rmse" else ""
         head, rows = tables[f"{metric}{unit} per subject (mean over seeds)"]
         assert head == ["subject", *POLICIES] and [row[0] for row in rows] == ["7", "8"]
@@ -229,7 +243,7 @@ def test_html_holds_the_same_tables(run):
     page = (out / "report.html").read_text()
     md = (out / "report.md").read_text()
     assert len(re.findall(r"<table[ >]", page)) == len(_md_tables(md))
-    assert page.count('<img alt="') == 4
+    assert page.count('<img alt="') == 5  # the headline chart and four figures
     first_row = _md_tables(md)["Mean over episodes [95% bootstrap CI]"][1][0]
     assert "".join(f"<td>{c}</td>" for c in first_row) in page
 
@@ -294,10 +308,18 @@ def test_unknown_policy_spec_lists_the_allowed_forms():
     import gymnasium as gym
 
     env = gym.make("EvalToyRus-v0")
-    with pytest.raises(UnknownNameError, match="did you mean 'isc_admittance'") as e:
-        resolve_policy("isc_admitance", env, "EvalToyRus-v0")
-    for form in ("zoo:<algo>", "<path>.zip", "admittance", "none", "random", "toy_track"):
+    with pytest.raises(UnknownNameError, match="did you mean 'admittance'") as e:
+        resolve_policy("admitance", env, "EvalToyRus-v0")
+    # the baselines offered are the ones this env declares, not another env's
+    for form in ("zoo:<algo>", "<path>.zip", "admittance", "toy_track"):
         assert form in str(e.value)
+    assert "isc_admittance" not in str(e.value)
+    cardiac = gym.make("RusCardiac-v0", subjects=[1100])
+    with pytest.raises(UnknownNameError, match="did you mean 'isc_admittance'") as e:
+        resolve_policy("isc_admitance", cardiac, "RusCardiac-v0")
+    for form in ("admittance", "none", "random"):
+        assert form in str(e.value)
+    cardiac.close()
     with pytest.raises(FileNotFoundError, match=r"no/such/model\.zip"):
         resolve_policy("no/such/model.zip", env, "EvalToyRus-v0")
     assert isinstance(resolve_policy("toy_weak", env, "EvalToyRus-v0", FACTORIES), TrackPolicy)
@@ -617,7 +639,7 @@ def test_bmode_montage_from_the_image_observation_beside_the_render(tmp_path):
 
 
 def test_identical_signals_are_plotted_once():
-    from eval.compare import _same_series
+    from eval.compare_report import _same_series
 
     x = [np.arange(3.0)]
     assert _same_series(
