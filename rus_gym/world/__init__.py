@@ -9,6 +9,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from rus_gym.world.build import build_scene
 from rus_gym.world.camera import CAMERA_PRESETS, SKIN_TONES, CameraIntrinsics, DepthNoise, RGBDCamera
 from rus_gym.world.controllers import (
     BaseNavigator,
@@ -22,7 +23,7 @@ from rus_gym.world.keypoints import COCO17, VISIBILITY, KeypointDetector, Keypoi
 from rus_gym.world.kinematics import RobotKinematics
 from rus_gym.world.probes import PROBE_SHAPES, ProbeShape, face_points
 from rus_gym.world.robots import ROBOTS, RobotSpec
-from rus_gym.world.scene import CAMERA_MOUNTS, CONTROL_PERIOD, N_SUBSTEPS, Scene, build_scene
+from rus_gym.world.scene import CAMERA_MOUNTS, CONTROL_PERIOD, N_SUBSTEPS, Scene
 
 __all__ = [
     "CAMERA_MOUNTS",

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from rus_gym.geometry import transform
+from rus_gym.world.build import build_scene
 from rus_gym.world.probes import PROBE_SHAPES
 from rus_gym.world.robots import ROBOTS
-from rus_gym.world.scene import CAMERA_MOUNTS, Scene, build_scene
+from rus_gym.world.scene import CAMERA_MOUNTS, Scene
 
 
 def _chest_path(scene: Scene, y: float, half_width: float, n: int = 40) -> np.ndarray:

@@ -17,8 +17,9 @@ import numpy as np
 from rus_gym.anatomy.volume import HeightMap
 from rus_gym.bench import Result, median_time, register
 from rus_gym.geometry import transform
+from rus_gym.world.build import build_scene
 from rus_gym.world.camera import RGBDCamera
-from rus_gym.world.scene import Scene, build_scene
+from rus_gym.world.scene import Scene
 
 
 def _heightmap() -> tuple[HeightMap, str]:

@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rus_gym.errors import check_choice, check_range
 from rus_gym.geometry import as_transform
+from rus_gym.world.surface import surface_cell
 
 if TYPE_CHECKING:
     from rus_gym.world.scene import Scene
@@ -151,25 +152,12 @@ _CLASS_RGB: Final = {
 
 
 @numba.njit(cache=True)
-def _bilinear(z: FloatArray, fi: float, fj: float) -> tuple[float, float, float]:
-    """Height and index-space gradient (∂h/∂i, ∂h/∂j) of the bilinear patch at fractional index (fi, fj)."""
-    ny, nx = z.shape
-    i0 = min(max(int(fi), 0), nx - 2)
-    j0 = min(max(int(fj), 0), ny - 2)
-    ti = fi - i0
-    tj = fj - j0
-    z00, z01, z10, z11 = z[j0, i0], z[j0, i0 + 1], z[j0 + 1, i0], z[j0 + 1, i0 + 1]
-    h = z00 * (1 - ti) * (1 - tj) + z01 * ti * (1 - tj) + z10 * (1 - ti) * tj + z11 * ti * tj
-    gi = (z01 - z00) * (1 - tj) + (z11 - z10) * tj
-    gj = (z10 - z00) * (1 - ti) + (z11 - z01) * ti
-    return h, gi, gj
-
-
-@numba.njit(cache=True)
 def _raycast_heightmap(
     origin: FloatArray,
     dirs: FloatArray,
     z: FloatArray,
+    gx: FloatArray,
+    gy: FloatArray,
     x0: float,
     y0: float,
     dx: float,
@@ -185,7 +173,9 @@ def _raycast_heightmap(
     Marches each ray through the map's bounding box in steps of half a grid cell — skipping, block by block of
     8 × 8 cells, the stretches where the ray runs above the block's highest skin — then bisects the sign
     change of ``p_z − h(p_x, p_y)`` to 1e-7 m. Writes the ray parameter (−1: no hit) and the upward unit
-    normal.
+    normal. Heights and slopes come from the skin's one kernel,
+    :func:`rus_gym.world.surface.surface_cell` (``gx``, ``gy``: the map's precomputed slopes), so the camera sees
+    exactly the surface the probe touches.
     """
     ny, nx = z.shape
     x1 = x0 + (nx - 1) * dx
@@ -230,7 +220,7 @@ def _raycast_heightmap(
             continue
         t_prev = t_in
         px, py, pz = origin[0] + d0 * t_prev, origin[1] + d1 * t_prev, origin[2] + d2 * t_prev
-        h, _, _ = _bilinear(z, (px - x0) / dx, (py - y0) / dy)
+        h, _, _ = surface_cell(z, gx, gy, (px - x0) / dx, (py - y0) / dy)
         f_prev = pz - (zmin + scale * (h - zmin))
         if f_prev < 0:
             continue  # starts under the skin
@@ -258,7 +248,7 @@ def _raycast_heightmap(
             else:
                 t = min(t + step, t_out)
             px, py, pz = origin[0] + d0 * t, origin[1] + d1 * t, origin[2] + d2 * t
-            h, _, _ = _bilinear(z, (px - x0) / dx, (py - y0) / dy)
+            h, _, _ = surface_cell(z, gx, gy, (px - x0) / dx, (py - y0) / dy)
             f = pz - (zmin + scale * (h - zmin))
             if f <= 0:
                 hit = True
@@ -270,7 +260,7 @@ def _raycast_heightmap(
         for _ in range(40):
             c = 0.5 * (a + b)
             px, py, pz = origin[0] + d0 * c, origin[1] + d1 * c, origin[2] + d2 * c
-            h, _, _ = _bilinear(z, (px - x0) / dx, (py - y0) / dy)
+            h, _, _ = surface_cell(z, gx, gy, (px - x0) / dx, (py - y0) / dy)
             if pz - (zmin + scale * (h - zmin)) > 0:
                 a = c
             else:
@@ -279,13 +269,13 @@ def _raycast_heightmap(
                 break
         tc = 0.5 * (a + b)
         px, py = origin[0] + d0 * tc, origin[1] + d1 * tc
-        _, gi, gj = _bilinear(z, (px - x0) / dx, (py - y0) / dy)
-        gx = scale * gi / dx
-        gy = scale * gj / dy
-        nn = np.sqrt(gx * gx + gy * gy + 1.0)
+        _, sx, sy = surface_cell(z, gx, gy, (px - x0) / dx, (py - y0) / dy)
+        sx *= scale
+        sy *= scale
+        nn = np.sqrt(sx * sx + sy * sy + 1.0)
         out_t[r] = tc
-        out_n[r, 0] = -gx / nn
-        out_n[r, 1] = -gy / nn
+        out_n[r, 0] = -sx / nn
+        out_n[r, 1] = -sy / nn
         out_n[r, 2] = 1.0 / nn
 
 
@@ -387,11 +377,13 @@ class RGBDCamera:
             o_b,
             d_b,
             hm.z,
+            scene.surface.gx,
+            scene.surface.gy,
             hm.x0,
             hm.y0,
             hm.dx,
             hm.dy,
-            float(hm.z.min()),
+            scene.surface.zmin,
             scene.skin_scale(),
             cutoff,
             t_skin,

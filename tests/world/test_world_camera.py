@@ -217,6 +217,29 @@ def test_headless_rgb_array_render_shows_the_scene() -> None:
     assert cam_img.shape == (120, 160, 3)
 
 
+def test_camera_and_contact_see_the_same_skin() -> None:
+    """One skin kernel: where a camera ray hits the skin, the scene's skin height (the one the probe's
+    contact and coupling read) is the hit point's height, and the camera's normal is the scene's normal."""
+    from rus_gym.world.camera import _raycast_heightmap
+
+    scene = _bracket_scene()
+    hm, sf = scene.heightmap, scene.surface
+    rng = np.random.default_rng(4)
+    origin_b = np.array([0.02, -0.25, 0.8])
+    targets = np.stack([rng.uniform(-0.12, 0.12, 100), rng.uniform(-0.5, -0.05, 100), np.zeros(100)], axis=1)
+    dirs_b = targets - origin_b
+    dirs_b /= np.linalg.norm(dirs_b, axis=1, keepdims=True)
+    t, n = np.empty(100), np.zeros((100, 3))
+    s = scene.skin_scale()
+    _raycast_heightmap(origin_b, dirs_b, hm.z, sf.gx, sf.gy, hm.x0, hm.y0, hm.dx, hm.dy, sf.zmin, s, 5.0, t, n)
+    hit = t >= 0
+    assert hit.sum() > 50
+    p = origin_b + dirs_b[hit] * t[hit, None]
+    np.testing.assert_allclose(scene.skin_height(p[:, 0], p[:, 1]), p[:, 2], atol=2e-7)
+    _, normals = scene.skin_surface(p[:, 0], p[:, 1])
+    np.testing.assert_allclose(n[hit], normals, atol=1e-9)
+
+
 def test_skin_ray_march_agrees_with_mujocos_heightfield_ray() -> None:
     import mujoco
 
@@ -232,7 +255,8 @@ def test_skin_ray_march_agrees_with_mujocos_heightfield_ray() -> None:
     dirs_b /= np.linalg.norm(dirs_b, axis=1, keepdims=True)
     t = np.empty(200)
     n = np.zeros((200, 3))
-    _raycast_heightmap(origin_b, dirs_b, hm.z, hm.x0, hm.y0, hm.dx, hm.dy, float(hm.z.min()), 1.0, 5.0, t, n)
+    sf = scene.surface
+    _raycast_heightmap(origin_b, dirs_b, hm.z, sf.gx, sf.gy, hm.x0, hm.y0, hm.dx, hm.dy, sf.zmin, 1.0, 5.0, t, n)
     Tw = scene.T_world_body
     o_w = Tw[:3, :3] @ origin_b + Tw[:3, 3]
     group = np.array([0, 0, 0, 1, 0, 0], dtype=np.uint8)  # the skin heightfield only

@@ -198,7 +198,7 @@ def test_position_control_tracks_a_30hz_sweep_closely() -> None:
 
 def test_cross3_is_bit_identical_to_numpy_cross() -> None:
     """The sensor read's scalar cross product rounds exactly as ``np.cross`` (trajectories stay identical)."""
-    from rus_gym.world.scene import _cross3
+    from rus_gym.world.sensors import _cross3
 
     rng = np.random.default_rng(0)
     for scale in (1e-6, 1.0, 1e6):

@@ -1,0 +1,124 @@
+"""The subject's skin surface: the one bilinear kernel every part of the world reads it with.
+
+The skin is the subject's heightmap ``h(x, y)`` above the couch (body frame) with its slopes precomputed by
+central differences (``np.gradient``). :func:`surface_cell` interpolates height and slopes bilinearly in one
+grid cell; everything that needs the skin goes through it — the contact proxies under the probe
+(:mod:`rus_gym.world.contact`), the face gap that decides acoustic coupling (:meth:`SkinSurface.sample`), and
+the RGB-D camera's ray march and normals (:mod:`rus_gym.world.camera`). Respiration scales the height above the
+map's minimum, ``zmin + s·(h − zmin)`` (slopes scale by ``s``), see :func:`rus_gym.world.contact.respiration_scale`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from rus_gym.anatomy.volume import HeightMap
+
+__all__ = ["SkinSurface", "skin_sample", "skin_samples", "surface_cell"]
+
+FloatArray = NDArray[np.float64]
+
+
+@numba.njit(cache=True)
+def surface_cell(z: FloatArray, gx: FloatArray, gy: FloatArray, fi: float, fj: float) -> tuple[float, float, float]:
+    """Bilinear height and slopes (∂h/∂x, ∂h/∂y) at fractional grid index ``(fi, fj)`` (cell index clamped)."""
+    ny, nx = z.shape
+    i0 = min(max(int(fi), 0), nx - 2)
+    j0 = min(max(int(fj), 0), ny - 2)
+    ti = fi - i0
+    tj = fj - j0
+    w00 = (1 - ti) * (1 - tj)
+    w01 = ti * (1 - tj)
+    w10 = (1 - ti) * tj
+    w11 = ti * tj
+    h = z[j0, i0] * w00 + z[j0, i0 + 1] * w01 + z[j0 + 1, i0] * w10 + z[j0 + 1, i0 + 1] * w11
+    sx = gx[j0, i0] * w00 + gx[j0, i0 + 1] * w01 + gx[j0 + 1, i0] * w10 + gx[j0 + 1, i0 + 1] * w11
+    sy = gy[j0, i0] * w00 + gy[j0, i0 + 1] * w01 + gy[j0 + 1, i0] * w10 + gy[j0 + 1, i0 + 1] * w11
+    return h, sx, sy
+
+
+@numba.njit(cache=True)
+def skin_sample(
+    z: FloatArray,
+    gx: FloatArray,
+    gy: FloatArray,
+    x0: float,
+    y0: float,
+    dx: float,
+    dy: float,
+    zmin: float,
+    scale: float,
+    bx: float,
+    by: float,
+) -> tuple[float, float, float]:
+    """Skin height and slopes at body (bx, by) with respiration scale ``scale``; zeros off the map (couch top)."""
+    ny, nx = z.shape
+    fi = (bx - x0) / dx
+    fj = (by - y0) / dy
+    if not (fi >= 0.0 and fi <= nx - 1 and fj >= 0.0 and fj <= ny - 1):
+        return 0.0, 0.0, 0.0
+    h, sx, sy = surface_cell(z, gx, gy, fi, fj)
+    return zmin + scale * (h - zmin), scale * sx, scale * sy
+
+
+@numba.njit(cache=True)
+def skin_samples(
+    z: FloatArray,
+    gx: FloatArray,
+    gy: FloatArray,
+    x0: float,
+    y0: float,
+    dx: float,
+    dy: float,
+    bx: FloatArray,
+    by: FloatArray,
+    out_h: FloatArray,
+    out_sx: FloatArray,
+    out_sy: FloatArray,
+) -> None:
+    """:func:`surface_cell` at many body points (flat arrays), without respiration; zeros off the map."""
+    ny, nx = z.shape
+    for k in range(bx.shape[0]):
+        fi = (bx[k] - x0) / dx
+        fj = (by[k] - y0) / dy
+        if not (fi >= 0.0 and fi <= nx - 1 and fj >= 0.0 and fj <= ny - 1):
+            out_h[k] = 0.0
+            out_sx[k] = 0.0
+            out_sy[k] = 0.0
+        else:
+            out_h[k], out_sx[k], out_sy[k] = surface_cell(z, gx, gy, fi, fj)
+
+
+@dataclass(frozen=True)
+class SkinSurface:
+    """A heightmap with its precomputed slopes, for the kernels above."""
+
+    hm: HeightMap
+    gx: FloatArray
+    gy: FloatArray
+    zmin: float
+    zmax: float
+
+    @classmethod
+    def of(cls, hm: HeightMap) -> SkinSurface:
+        gy, gx = np.gradient(hm.z, hm.dy, hm.dx)
+        return cls(hm, np.ascontiguousarray(gx), np.ascontiguousarray(gy), float(hm.z.min()), float(hm.z.max()))
+
+    @property
+    def z(self) -> FloatArray:
+        return self.hm.z
+
+    def sample(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Height and slopes at body points ``(x, y)`` (any matching shapes), without respiration."""
+        xa, ya = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        shape = xa.shape
+        bx = np.ascontiguousarray(xa.reshape(-1))
+        by = np.ascontiguousarray(ya.reshape(-1))
+        h, sx, sy = np.empty(bx.size), np.empty(bx.size), np.empty(bx.size)
+        hm = self.hm
+        skin_samples(hm.z, self.gx, self.gy, hm.x0, hm.y0, hm.dx, hm.dy, bx, by, h, sx, sy)
+        return h.reshape(shape), sx.reshape(shape), sy.reshape(shape)
