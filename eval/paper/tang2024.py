@@ -51,10 +51,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eval.paper._common import Row, write_results
+from rus_gym.envs.plans.tang import TANG_KEYPOINTS, capture_views, detect_abcd, look_at, park_arm, side_views
 from rus_gym.errors import DegenerateInputError, RusGymError, check_choice
 from rus_gym.files import write_atomic
 from rus_gym.geometry import apply, pose6_from_transform, rotz
-from rus_gym.pipeline import CameraAdjustResult, PlanParams, adjust_camera, deproject_keypoints, plan_cardiac
+from rus_gym.pipeline import CameraAdjustResult, KeypointsNotSeenError, PlanParams, adjust_camera, plan_cardiac
 
 __all__ = [
     "EXPERIMENTS",
@@ -89,8 +90,8 @@ EXPERIMENTS = ("camera", "isc")
 ISC_FIGURE = "fig13_isc.png"
 """File name of the Fig. 13-style plot, beside ``results.json``."""
 
-KEYPOINT_IDS = (5, 6, 11, 12)
-"""COCO-17 indices of A (left shoulder), B (right shoulder), C (left hip), D (right hip)."""
+KEYPOINT_IDS = TANG_KEYPOINTS
+"""COCO-17 indices of A (left shoulder), B (right shoulder), C (left hip), D (right hip) — the env's."""
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
@@ -350,27 +351,9 @@ class _Rig:
     rng: np.random.Generator
 
     def detect(self, T_world_camera: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Capture, detect A–D, lift them with the depth image: 4×3 world points (the paper's step i)."""
-        cam = self.camera_loop
-        depth, _ = cam.capture(self.scene, T_world_camera, self.rng)
-        pix, _ = self.detector.detect(self.keypoints_world, T_world_camera, cam.K, depth)
-        sel = pix[list(KEYPOINT_IDS)]
-        if not np.all(np.isfinite(sel)):
-            raise DegenerateInputError("a shoulder or hip keypoint is out of the camera's view")
-        K = cam.K
-        return deproject_keypoints(sel, depth, K.fx, K.fy, K.cx, K.cy, T_ref_camera=T_world_camera, window=3)
-
-
-def _look_at(
-    position: NDArray[np.float64], target: NDArray[np.float64], x_hint: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    z = target - position
-    z /= np.linalg.norm(z)
-    x = x_hint - (x_hint @ z) * z
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, position
-    return T
+        """Capture, detect A–D, lift them with the depth image: 4×3 world points (the paper's step i), NaN rows
+        for keypoints not seen — the env's own detection (:func:`rus_gym.envs.plans.tang.detect_abcd`)."""
+        return detect_abcd(self.scene, self.camera_loop, self.detector, T_world_camera, self.rng, window=3)[0]
 
 
 def _in_view(rig: _Rig, T: NDArray[np.float64], margin: float = 20.0) -> bool:
@@ -390,7 +373,7 @@ def _random_start(rig: _Rig, centre: NDArray[np.float64], rng: np.random.Generat
         pos = centre + np.array([*rng.uniform(-0.08, 0.08, 2), rng.uniform(0.6, 0.85)])
         target = centre + np.array([*rng.uniform(-0.03, 0.03, 2), 0.0])
         x_hint = rotz(rng.uniform(-np.deg2rad(30), np.deg2rad(30))) @ np.array([-1.0, 0.0, 0.0])
-        T = _look_at(pos, target, x_hint)
+        T = look_at(pos, target, x_hint)
         if _in_view(rig, T):
             return T
     raise DegenerateInputError("no random initial camera pose sees all four keypoints")
@@ -405,11 +388,8 @@ def _build_rig(args: argparse.Namespace) -> tuple[_Rig, Any]:
     subject = make_subject(int(args.subject))
     scene = build_scene(subject.heightmap, keypoints=subject.keypoints)
     # The camera poses are commanded directly (no IK); the arm that would carry the eye-in-hand camera is
-    # parked out of the field of view (base joint turned by 180°). Left at its home pose it stands between
-    # the camera and the chest and hides the ROI (73k of 368k pixels at the adjusted pose).
-    q = np.array(scene.q, dtype=np.float64)
-    q[0] += np.pi
-    scene.reset(q)
+    # parked out of the field of view, as in the env's planning stage (it would hide 73k of 368k pixels).
+    park_arm(scene)
     rng = np.random.default_rng(int(args.seed))
     full = CAMERA_PRESETS[args.camera_preset].intrinsics
     s = 0.5
@@ -437,14 +417,8 @@ def _build_rig(args: argparse.Namespace) -> tuple[_Rig, Any]:
 def _path_views(
     rig: _Rig, T_adj: NDArray[np.float64], centre: NDArray[np.float64]
 ) -> list[NDArray[np.float64]]:
-    views = []
-    for side in (0.0, -0.12, 0.12):
-        pos = T_adj[:3, 3] + side * T_adj[:3, 0]
-        T = T_adj if side == 0.0 else _look_at(pos, centre, T_adj[:3, 0])
-        depth, _ = rig.camera_full.capture(rig.scene, T, rig.rng)
-        _, world = rig.camera_full.point_cloud(depth, None, T)
-        views.append(np.asarray(world.points))
-    return views
+    """The env's capture code with this experiment's view geometry (the adjusted pose and ±12 cm beside it)."""
+    return capture_views(rig.scene, rig.camera_full, side_views()(T_adj, centre), rig.rng, colour=False)
 
 
 @dataclass
@@ -469,9 +443,9 @@ def _camera_experiment(args: argparse.Namespace) -> _Part:
         T0 = _random_start(rig, centre, exp_rng)
         try:
             results.append(adjust_camera(rig.detect, T0))
-        except DegenerateInputError:
-            # a keypoint without depth (hidden by the robot arm, which stays at its home pose here, or at a
-            # grazing silhouette): the trial is drawn again, as an operator would restart from another pose
+        except KeypointsNotSeenError:
+            # no view of the search sees all four (a keypoint without depth at a grazing silhouette): the trial
+            # is drawn again, as an operator would restart from another pose
             rejected += 1
             if rejected > 2 * int(args.trials):
                 raise

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,7 +98,7 @@ and occluded ones 0.05–0.4, and an occluded landmark lifted with the depth ima
 
 
 def detect_abcd(scene: Scene, camera: RGBDCamera, detector: KeypointDetector, T_world_camera: NDArray[np.float64],
-                rng: np.random.Generator, min_confidence: float = MIN_CONFIDENCE
+                rng: np.random.Generator, min_confidence: float = MIN_CONFIDENCE, window: int = 4
                 ) -> tuple[NDArray[np.float64], NDArray[np.float32], NDArray[np.uint8]]:
     """Capture from ``T_world_camera``, detect the keypoints, lift A, B, C, D to world points (4×3).
 
@@ -113,9 +114,10 @@ def detect_abcd(scene: Scene, camera: RGBDCamera, detector: KeypointDetector, T_
         if not (np.all(np.isfinite(px[i])) and conf[i] >= min_confidence):
             continue
         try:
-            # shoulders sit near the silhouette, where grazing-angle dropouts leave holes: a 9×9 median patch
+            # shoulders sit near the silhouette, where grazing-angle dropouts leave holes: a (2·window + 1)²
+            # median patch (9×9 by default)
             pts[row] = deproject_keypoints(px[i][None], depth, K.fx, K.fy, K.cx, K.cy,
-                                           T_ref_camera=T_world_camera, window=4)[0]
+                                           T_ref_camera=T_world_camera, window=window)[0]
         except DegenerateInputError:
             continue
     return pts, depth, rgb
@@ -127,45 +129,97 @@ def camera_reachable(scene: Scene, T_world_camera: NDArray[np.float64]) -> bool:
     return bool(res.converged)
 
 
+def park_arm(scene: Scene) -> None:
+    """Turn the arm's base joint by 180°, out of the camera's field of view: the camera poses of the planning
+    stage are commanded directly, and at its home pose the arm stands between the camera and the chest and
+    hides part of the ROI."""
+    q = scene.q.copy()
+    q[0] += np.pi
+    scene.reset(q)
+
+
+def look_at(position: NDArray[np.float64], target: NDArray[np.float64],
+            x_hint: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Camera pose (OpenCV axes) at ``position`` looking at ``target``, image x as close to ``x_hint`` as possible."""
+    z = target - position
+    z /= np.linalg.norm(z)
+    x = x_hint - (x_hint @ z) * z
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, position
+    return T
+
+
+ViewGeometry = Callable[[NDArray[np.float64], NDArray[np.float64]], list[NDArray[np.float64]]]
+"""``views(T_adjusted, chest_centre) -> camera poses`` of the multi-view capture (2.2.2)."""
+
+
+def tilted_views(n_views: int = PLAN_VIEWS, view_tilt: float = PLAN_VIEW_TILT) -> ViewGeometry:
+    """The env's view geometry: the adjusted pose, then poses tilted by ``±view_tilt, ±2·view_tilt …`` about
+    the line through the chest centre parallel to the camera's X axis (towards the head and the feet)."""
+    tilts = [0.0] + [view_tilt * (1 if k % 2 else -1) * ((k + 1) // 2) for k in range(1, n_views)]
+
+    def views(T_adj: NDArray[np.float64], centre: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+        out = []
+        for tilt in tilts:
+            T = T_adj.copy()
+            R = T[:3, :3] @ rotx(tilt)
+            dist = np.linalg.norm(T[:3, 3] - centre)
+            T[:3, :3] = R
+            T[:3, 3] = centre - R[:, 2] * dist
+            out.append(T)
+        return out
+
+    return views
+
+
+def side_views(offsets: Sequence[float] = (0.0, -0.12, 0.12)) -> ViewGeometry:
+    """Views from the adjusted pose shifted along the camera's X axis by ``offsets`` (m), each looking at the
+    chest centre (the geometry of ``eval.paper tang2024``'s path-fitting experiment)."""
+
+    def views(T_adj: NDArray[np.float64], centre: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+        return [T_adj if off == 0.0 else look_at(T_adj[:3, 3] + off * T_adj[:3, 0], centre, T_adj[:3, 0])
+                for off in offsets]
+
+    return views
+
+
+def capture_views(scene: Scene, camera: RGBDCamera, poses: Sequence[NDArray[np.float64]], rng: np.random.Generator,
+                  stride: int = 1, colour: bool = True) -> list[NDArray[np.float64]]:
+    """World-frame point clouds (N×3) captured from each of ``poses``."""
+    views = []
+    for T in poses:
+        depth, rgb = camera.capture(scene, T, rng)
+        _, world = camera.point_cloud(depth, rgb if colour else None, T, stride=stride)
+        views.append(np.asarray(world.points))
+    return views
+
+
 def plan_on_scene(scene: Scene, rng: np.random.Generator, *, n_views: int = PLAN_VIEWS,
                   view_tilt: float = PLAN_VIEW_TILT,
                   camera: RGBDCamera | None = None, params: PlanParams | None = None,
-                  stride: int = 1, T_initial: NDArray[np.float64] | None = None) -> SimulatedPlan:
+                  stride: int = 1, T_initial: NDArray[np.float64] | None = None,
+                  views: ViewGeometry | None = None) -> SimulatedPlan:
     """Run Tang's planning stage on ``scene`` with sensor noise from ``rng``; see the module docstring.
 
     ``T_initial``: the camera's start pose (default: :func:`initial_camera_pose`, which draws from ``rng``).
+    ``views``: the multi-view geometry (default :func:`tilted_views` of ``n_views``, ``view_tilt``).
     Raises :class:`~rus_gym.pipeline.KeypointsNotSeenError` when no reachable camera pose sees A–D.
     """
     cam = camera or RGBDCamera(preset="azure_kinect")
     det = KeypointDetector(rng=rng)
-    # The camera poses are commanded directly; the arm is parked out of the field of view (base joint turned
-    # by 180°) — at its home pose it stands between the camera and the chest and hides part of the ROI.
-    q = scene.q.copy()
-    q[0] += np.pi
-    scene.reset(q)
+    park_arm(scene)
     T0 = initial_camera_pose(scene, rng) if T_initial is None else T_initial
     adj = adjust_camera(lambda T: detect_abcd(scene, cam, det, T, rng)[0], T0,
                         is_reachable=lambda T: camera_reachable(scene, T))
-    views = []
-    poses = []
-    tilts = [0.0] + [view_tilt * (1 if k % 2 else -1) * ((k + 1) // 2) for k in range(1, n_views)]
-    centre = adj.keypoints.mean(axis=0)
-    for tilt in tilts:
-        # tilt about the line through the chest centre parallel to the camera's X axis
-        T = adj.T_ref_camera.copy()
-        R = T[:3, :3] @ rotx(tilt)
-        dist = np.linalg.norm(T[:3, 3] - centre)
-        T[:3, :3] = R
-        T[:3, 3] = centre - R[:, 2] * dist
-        depth, rgb = cam.capture(scene, T, rng)
-        _, world = cam.point_cloud(depth, rgb, T, stride=stride)
-        views.append(np.asarray(world.points))
-        poses.append(T)
-    plan = plan_cardiac(views, adj.keypoints, params if params is not None else default_plan_params())
-    return SimulatedPlan(plan=plan, adjustment=adj, T_world_views=poses, n_points=[len(v) for v in views])
+    geometry = views if views is not None else tilted_views(n_views, view_tilt)
+    poses = geometry(adj.T_ref_camera, adj.keypoints.mean(axis=0))
+    clouds = capture_views(scene, cam, poses, rng, stride)
+    plan = plan_cardiac(clouds, adj.keypoints, params if params is not None else default_plan_params())
+    return SimulatedPlan(plan=plan, adjustment=adj, T_world_views=poses, n_points=[len(v) for v in clouds])
 
 
-PLAN_VERSION = "tang-plan-2"
+PLAN_VERSION = "tang-plan-3"
 """Version of what a cached plan holds: bump it with any change to the planning stage that changes its output
 (pipeline steps, sensor models, the scene's layout); a change that only makes planning faster keeps it."""
 
