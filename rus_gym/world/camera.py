@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rus_gym.errors import check_choice, check_range
 from rus_gym.geometry import as_transform
-from rus_gym.world.surface import surface_cell
+from rus_gym.world.surface import SurfaceArgs, surface_cell
 
 if TYPE_CHECKING:
     from rus_gym.world.scene import Scene
@@ -155,14 +155,7 @@ _CLASS_RGB: Final = {
 def _raycast_heightmap(
     origin: FloatArray,
     dirs: FloatArray,
-    z: FloatArray,
-    gx: FloatArray,
-    gy: FloatArray,
-    x0: float,
-    y0: float,
-    dx: float,
-    dy: float,
-    zmin: float,
+    surf: SurfaceArgs,
     scale: float,
     tmax: float,
     out_t: FloatArray,
@@ -173,10 +166,11 @@ def _raycast_heightmap(
     Marches each ray through the map's bounding box in steps of half a grid cell — skipping, block by block of
     8 × 8 cells, the stretches where the ray runs above the block's highest skin — then bisects the sign
     change of ``p_z − h(p_x, p_y)`` to 1e-7 m. Writes the ray parameter (−1: no hit) and the upward unit
-    normal. Heights and slopes come from the skin's one kernel,
-    :func:`rus_gym.world.surface.surface_cell` (``gx``, ``gy``: the map's precomputed slopes), so the camera sees
-    exactly the surface the probe touches.
+    normal. Heights and slopes come from the skin's one kernel, :func:`rus_gym.world.surface.surface_cell` on
+    ``surf`` (:attr:`rus_gym.world.surface.SkinSurface.args`), so the camera sees exactly the surface the probe
+    touches.
     """
+    z, gx, gy, x0, y0, dx, dy, zmin = surf
     ny, nx = z.shape
     x1 = x0 + (nx - 1) * dx
     y1 = y0 + (ny - 1) * dy
@@ -368,27 +362,11 @@ class RGBDCamera:
         )
         # the skin: exact ray march of the bilinear heightmap in the body frame (respiration included)
         Tb = scene.T_body_world
-        hm = scene.heightmap
         o_b = Tb[:3, :3] @ pnt + Tb[:3, 3]
         d_b = np.ascontiguousarray(unit_world @ Tb[:3, :3].T)
         t_skin = np.empty(n)
         n_skin = np.zeros((n, 3))
-        _raycast_heightmap(
-            o_b,
-            d_b,
-            hm.z,
-            scene.surface.gx,
-            scene.surface.gy,
-            hm.x0,
-            hm.y0,
-            hm.dx,
-            hm.dy,
-            scene.surface.zmin,
-            scene.skin_scale(),
-            cutoff,
-            t_skin,
-            n_skin,
-        )
+        _raycast_heightmap(o_b, d_b, scene.surface.args, scene.skin_scale(), cutoff, t_skin, n_skin)
         skin_first = (t_skin >= 0) & ((dist < 0) | (t_skin < dist))
         skin_gid = scene.model.geom("skin").id
         geomid = np.where(skin_first, skin_gid, geomid)

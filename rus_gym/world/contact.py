@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rus_gym.world.probes import ProbeShape
-from rus_gym.world.surface import skin_sample
+from rus_gym.world.surface import SurfaceArgs, skin_sample
 
 __all__ = ["IMPEDANCE", "calibrate_tissue", "place_proxies", "respiration_offset", "respiration_scale"]
 
@@ -65,14 +65,7 @@ def place_proxies(
     samples: FloatArray,
     T_bw: FloatArray,
     T_wb: FloatArray,
-    z: FloatArray,
-    gx: FloatArray,
-    gy: FloatArray,
-    x0: float,
-    y0: float,
-    dx: float,
-    dy: float,
-    zmin: float,
+    surf: SurfaceArgs,
     scale: float,
     out_pos: FloatArray,
     out_quat: FloatArray,
@@ -97,7 +90,7 @@ def place_proxies(
             )
         cx = T_bw[0, 0] * c[0] + T_bw[0, 1] * c[1] + T_bw[0, 2] * c[2] + T_bw[0, 3]
         cy = T_bw[1, 0] * c[0] + T_bw[1, 1] * c[1] + T_bw[1, 2] * c[2] + T_bw[1, 3]
-        h, sx, sy = skin_sample(z, gx, gy, x0, y0, dx, dy, zmin, scale, cx, cy)
+        h, sx, sy = skin_sample(surf, scale, cx, cy)
         m = samples.shape[1]
         if m >= 3:
             # normal equations of the plane fit, in coordinates relative to the centre
@@ -113,7 +106,7 @@ def place_proxies(
                     )
                 bx = T_bw[0, 0] * c[0] + T_bw[0, 1] * c[1] + T_bw[0, 2] * c[2] + T_bw[0, 3]
                 by = T_bw[1, 0] * c[0] + T_bw[1, 1] * c[1] + T_bw[1, 2] * c[2] + T_bw[1, 3]
-                hi, _, _ = skin_sample(z, gx, gy, x0, y0, dx, dy, zmin, scale, bx, by)
+                hi, _, _ = skin_sample(surf, scale, bx, by)
                 u = bx - cx
                 v = by - cy
                 A[0, 0] += 1.0

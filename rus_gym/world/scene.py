@@ -102,6 +102,7 @@ class Scene:
         self.n_substeps = N_SUBSTEPS
         self.surface = SkinSurface.of(heightmap)
         """The skin and its one bilinear kernel (shared by contact, coupling and the camera)."""
+        self._surface_args = self.surface.args
         self._zmax = self.surface.zmax
         self._zmin = self.surface.zmin
         m = model
@@ -221,7 +222,6 @@ class Scene:
         m, d = self.model, self.data
         s = self.skin_scale()
         m.hfield_size[self._hfield, 2] = self._hfield_elev0 * s
-        hm = self.heightmap
         place_proxies(
             d.xpos[self._probe_body],
             d.xmat[self._probe_body],
@@ -229,14 +229,7 @@ class Scene:
             self._seg_samples,
             self.T_body_world,
             self.T_world_body,
-            self.surface.z,
-            self.surface.gx,
-            self.surface.gy,
-            hm.x0,
-            hm.y0,
-            hm.dx,
-            hm.dy,
-            self._zmin,
+            self._surface_args,
             s,
             self._proxy_pos,
             self._proxy_quat,

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from rus_gym.anatomy.volume import HeightMap
 
-__all__ = ["SkinSurface", "skin_sample", "skin_samples", "surface_cell"]
+__all__ = ["SkinSurface", "SurfaceArgs", "skin_sample", "skin_samples", "surface_cell"]
 
 FloatArray = NDArray[np.float64]
 
@@ -41,21 +41,14 @@ def surface_cell(z: FloatArray, gx: FloatArray, gy: FloatArray, fi: float, fj: f
     return h, sx, sy
 
 
+SurfaceArgs = tuple[FloatArray, FloatArray, FloatArray, float, float, float, float, float]
+"""``(z, gx, gy, x0, y0, dx, dy, zmin)``: a skin surface as the kernels take it (:attr:`SkinSurface.args`)."""
+
+
 @numba.njit(cache=True)
-def skin_sample(
-    z: FloatArray,
-    gx: FloatArray,
-    gy: FloatArray,
-    x0: float,
-    y0: float,
-    dx: float,
-    dy: float,
-    zmin: float,
-    scale: float,
-    bx: float,
-    by: float,
-) -> tuple[float, float, float]:
+def skin_sample(surf: SurfaceArgs, scale: float, bx: float, by: float) -> tuple[float, float, float]:
     """Skin height and slopes at body (bx, by) with respiration scale ``scale``; zeros off the map (couch top)."""
+    z, gx, gy, x0, y0, dx, dy, zmin = surf
     ny, nx = z.shape
     fi = (bx - x0) / dx
     fj = (by - y0) / dy
@@ -66,21 +59,10 @@ def skin_sample(
 
 
 @numba.njit(cache=True)
-def skin_samples(
-    z: FloatArray,
-    gx: FloatArray,
-    gy: FloatArray,
-    x0: float,
-    y0: float,
-    dx: float,
-    dy: float,
-    bx: FloatArray,
-    by: FloatArray,
-    out_h: FloatArray,
-    out_sx: FloatArray,
-    out_sy: FloatArray,
-) -> None:
+def skin_samples(surf: SurfaceArgs, bx: FloatArray, by: FloatArray, out_h: FloatArray, out_sx: FloatArray,
+                 out_sy: FloatArray) -> None:
     """:func:`surface_cell` at many body points (flat arrays), without respiration; zeros off the map."""
+    z, gx, gy, x0, y0, dx, dy, _ = surf
     ny, nx = z.shape
     for k in range(bx.shape[0]):
         fi = (bx[k] - x0) / dx
@@ -112,6 +94,12 @@ class SkinSurface:
     def z(self) -> FloatArray:
         return self.hm.z
 
+    @property
+    def args(self) -> SurfaceArgs:
+        """The surface as the kernels take it: ``(z, gx, gy, x0, y0, dx, dy, zmin)``."""
+        hm = self.hm
+        return (hm.z, self.gx, self.gy, float(hm.x0), float(hm.y0), float(hm.dx), float(hm.dy), self.zmin)
+
     def sample(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Height and slopes at body points ``(x, y)`` (any matching shapes), without respiration."""
         xa, ya = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
@@ -119,6 +107,5 @@ class SkinSurface:
         bx = np.ascontiguousarray(xa.reshape(-1))
         by = np.ascontiguousarray(ya.reshape(-1))
         h, sx, sy = np.empty(bx.size), np.empty(bx.size), np.empty(bx.size)
-        hm = self.hm
-        skin_samples(hm.z, self.gx, self.gy, hm.x0, hm.y0, hm.dx, hm.dy, bx, by, h, sx, sy)
+        skin_samples(self.args, bx, by, h, sx, sy)
         return h.reshape(shape), sx.reshape(shape), sy.reshape(shape)

@@ -223,7 +223,7 @@ def test_camera_and_contact_see_the_same_skin() -> None:
     from rus_gym.world.camera import _raycast_heightmap
 
     scene = _bracket_scene()
-    hm, sf = scene.heightmap, scene.surface
+    sf = scene.surface
     rng = np.random.default_rng(4)
     origin_b = np.array([0.02, -0.25, 0.8])
     targets = np.stack([rng.uniform(-0.12, 0.12, 100), rng.uniform(-0.5, -0.05, 100), np.zeros(100)], axis=1)
@@ -231,7 +231,7 @@ def test_camera_and_contact_see_the_same_skin() -> None:
     dirs_b /= np.linalg.norm(dirs_b, axis=1, keepdims=True)
     t, n = np.empty(100), np.zeros((100, 3))
     s = scene.skin_scale()
-    _raycast_heightmap(origin_b, dirs_b, hm.z, sf.gx, sf.gy, hm.x0, hm.y0, hm.dx, hm.dy, sf.zmin, s, 5.0, t, n)
+    _raycast_heightmap(origin_b, dirs_b, sf.args, s, 5.0, t, n)
     hit = t >= 0
     assert hit.sum() > 50
     p = origin_b + dirs_b[hit] * t[hit, None]
@@ -247,7 +247,6 @@ def test_skin_ray_march_agrees_with_mujocos_heightfield_ray() -> None:
 
     scene = _bracket_scene()
     m, d = scene.model, scene.data
-    hm = scene.heightmap
     rng = np.random.default_rng(9)
     origin_b = np.array([0.0, -0.3, 0.9])
     targets = np.stack([rng.uniform(-0.15, 0.15, 200), rng.uniform(-0.6, 0.0, 200), np.zeros(200)], axis=1)
@@ -256,7 +255,7 @@ def test_skin_ray_march_agrees_with_mujocos_heightfield_ray() -> None:
     t = np.empty(200)
     n = np.zeros((200, 3))
     sf = scene.surface
-    _raycast_heightmap(origin_b, dirs_b, hm.z, sf.gx, sf.gy, hm.x0, hm.y0, hm.dx, hm.dy, sf.zmin, 1.0, 5.0, t, n)
+    _raycast_heightmap(origin_b, dirs_b, sf.args, 1.0, 5.0, t, n)
     Tw = scene.T_world_body
     o_w = Tw[:3, :3] @ origin_b + Tw[:3, 3]
     group = np.array([0, 0, 0, 1, 0, 0], dtype=np.uint8)  # the skin heightfield only
