@@ -224,6 +224,11 @@ def _same_series(a: rp.Series, b: rp.Series) -> bool:
     return True
 
 
+def _add_figure(blocks: list[rp.Block], heading: str, name: str, png: bytes, caption: str) -> None:
+    """A figure section: its heading, then the figure."""
+    blocks += [rp.Heading(heading), rp.Figure(name, png, caption=caption)]
+
+
 def build_figures(
     episodes: Mapping[str, Sequence[Episode]], surface: np.ndarray | None = None
 ) -> tuple[list[rp.Block], list[str]]:
@@ -244,75 +249,50 @@ def build_figures(
     if quality and not _same_series(quality, mu0):  # some envs define image quality as μ0
         panels.append(("image quality", quality, 1.0))
     if panels:
-        blocks.append(rp.Heading("Steering angle and image quality along the path"))
-        blocks.append(
-            rp.Figure(
-                "along_path",
-                rp.plot_along_path(panels, xlabel),
-                caption="Mean over episodes ± 1 sd, binned along the path (as Tang et al. 2024, Fig. 13: "
-                "A desired steering angle, B mean grey value in the window)",
-            )
-        )
+        _add_figure(blocks, "Steering angle and image quality along the path", "along_path",
+            rp.plot_along_path(panels, xlabel),
+            caption="Mean over episodes ± 1 sd, binned along the path (as Tang et al. 2024, Fig. 13: "
+            "A desired steering angle, B mean grey value in the window)")
     else:
         notes.append("no steering_angle or image_quality in info: along-path figure omitted")
     fkey = "force" if any("force" in ep.traces for ep in all_eps) else "force_error"
     force = _series(episodes, fkey, xkey)
     if force:
         values = {n: np.concatenate(ys) for n, (_, ys) in force.items()}
-        blocks.append(rp.Heading("Contact force"))
-        blocks.append(
-            rp.Figure(
-                "force",
-                rp.plot_force(force, values, xlabel, f"{fkey} [N]"),
-                caption=f"{fkey} along the path (mean ± 1 sd) and its distribution over all steps",
-            )
-        )
+        _add_figure(blocks, "Contact force", "force",
+            rp.plot_force(force, values, xlabel, f"{fkey} [N]"),
+            caption=f"{fkey} along the path (mean ± 1 sd) and its distribution over all steps")
     else:
         notes.append("no force or force_error in info: force figure omitted")
     frames = {n: eps[0].frames for n, eps in episodes.items() if eps and eps[0].frames}
     titles = {n: [f"step {t}" for t in episodes[n][0].frame_steps] for n in frames}
     if frames:
         first = next(iter(episodes.values()))[0]
-        blocks.append(rp.Heading("Frames"))
-        blocks.append(
-            rp.Figure(
-                "montage",
-                rp.plot_montage(frames, titles),
-                caption=f"Frames evenly spaced over the episode of subject {subject_label(first.subject)}, "
-                f"seed {first.seed}, per policy",
-            )
-        )
+        _add_figure(blocks, "Frames", "montage",
+            rp.plot_montage(frames, titles),
+            caption=f"Frames evenly spaced over the episode of subject {subject_label(first.subject)}, "
+            f"seed {first.seed}, per policy")
     else:
         notes.append("env gave neither rgb_array renders nor an image observation: montage omitted")
     images = {n: eps[0].images for n, eps in episodes.items() if eps and eps[0].images}
     if images:
         first = next(iter(episodes.values()))[0]
-        blocks.append(rp.Heading("B-mode frames"))
-        blocks.append(
-            rp.Figure(
-                "bmode_montage",
-                rp.plot_montage(
-                    images, {n: [f"step {t}" for t in episodes[n][0].frame_steps] for n in images}
-                ),
-                caption=f"The image observation at the same steps (subject {subject_label(first.subject)}, "
-                f"seed {first.seed})",
-            )
-        )
+        _add_figure(blocks, "B-mode frames", "bmode_montage",
+            rp.plot_montage(
+                images, {n: [f"step {t}" for t in episodes[n][0].frame_steps] for n in images}
+            ),
+            caption=f"The image observation at the same steps (subject {subject_label(first.subject)}, "
+            f"seed {first.seed})")
     paths = {
         n: eps[0].traces["probe_position"]
         for n, eps in episodes.items()
         if eps and "probe_position" in eps[0].traces
     }
     if paths:
-        blocks.append(rp.Heading("Probe paths"))
-        blocks.append(
-            rp.Figure(
-                "paths_3d",
-                rp.plot_paths_3d(paths, surface),
-                caption="Probe position in the world frame during the first episode of each policy"
-                + (" over the body surface" if surface is not None else ""),
-            )
-        )
+        _add_figure(blocks, "Probe paths", "paths_3d",
+            rp.plot_paths_3d(paths, surface),
+            caption="Probe position in the world frame during the first episode of each policy"
+            + (" over the body surface" if surface is not None else ""))
     else:
         notes.append("no probe_position in info: 3D path figure omitted")
     return blocks, notes
