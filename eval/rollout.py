@@ -11,7 +11,8 @@ Per episode (see :func:`episode_metrics`):
   terms, ``mu0``, ``steering_angle``, ``force``, ``force_error``, ``progress``, ``image_quality`` …);
 - ``force_rmse`` = sqrt(mean(force_error²)) when the env reports ``force_error``.
 
-Traces (per step, for the plots): the scalars of :data:`TRACE_KEYS`, the step index, ``probe_position``
+Traces (per step, for the plots): the scalars of :data:`TRACE_KEYS` and the env's declared signals
+(``env.unwrapped.signals``), the step index, ``probe_position``
 (3,) when reported, and a bounded, evenly spaced set of frames (``env.render()`` with
 ``render_mode="rgb_array"`` when the env offers it, else the ``"image"`` observation).
 """
@@ -199,9 +200,10 @@ def episode_metrics(
     return metrics
 
 
-def _step_traces(infos: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray]:
+def _step_traces(infos: Sequence[Mapping[str, Any]], extra: Sequence[str] = ()) -> dict[str, np.ndarray]:
+    """Per-step traces of :data:`TRACE_KEYS` and of the ``extra`` signals (an env's declared ones)."""
     traces: dict[str, np.ndarray] = {"step": np.arange(len(infos), dtype=np.float64)}
-    for key in TRACE_KEYS:
+    for key in dict.fromkeys([*TRACE_KEYS, *extra]):
         vals = [scalar(i.get(key)) for i in infos]
         if any(v is not None for v in vals):
             traces[key] = np.array([np.nan if v is None else v for v in vals], dtype=np.float64)
@@ -275,7 +277,7 @@ def run_episode(
         subject=reported if reported is not None else subject,
         seed=int(seed),
         metrics=episode_metrics(rewards, infos, terminated, truncated),
-        traces=_step_traces(infos),
+        traces=_step_traces(infos, [sig.name for sig in getattr(env.unwrapped, "signals", ())]),
         frames=[f for _, (f, _) in kept],
         frame_steps=[t for t, _ in kept],
         images=[i for _, (_, i) in kept if i is not None],

@@ -149,3 +149,21 @@ def test_episode_seeds():
         episode_seeds(0, 0)
     with pytest.raises(ValueError, match="seed=-1"):
         episode_seeds(-1, 2)
+
+
+def test_declared_signals_are_traced_beyond_the_default_keys():
+    """An env's declared signals get per-step traces even when they are not among TRACE_KEYS."""
+    from eval.rollout import TRACE_KEYS, run_episode
+    from rus_gym.envs.base import Signal
+
+    class WithTilt(gym.Wrapper):
+        def step(self, action):
+            obs, r, term, trunc, info = self.env.step(action)
+            return obs, r, term, trunc, {**info, "tilt": 0.5 * info["steering_angle"]}
+
+    env = WithTilt(gym.make("EvalToyRus-v0"))
+    env.unwrapped.signals = (*type(env.unwrapped).signals, Signal("tilt", "rad"))
+    assert "tilt" not in TRACE_KEYS
+    ep = run_episode(env, ZeroPolicy(env), policy_name="zero", seed=0)
+    np.testing.assert_allclose(ep.traces["tilt"], 0.5 * ep.traces["steering_angle"])
+    env.close()
