@@ -15,6 +15,7 @@ import functools
 import hashlib
 import json
 import os
+import zipfile
 import zlib
 from collections.abc import Mapping
 from pathlib import Path
@@ -94,11 +95,22 @@ def _digest(arrays: dict[str, NDArray[Any]]) -> str:
     return h.hexdigest()
 
 
+def _write_npz(path: Path, arrays: dict[str, NDArray[Any]]) -> None:
+    """An uncompressed ``.npz`` (what ``np.savez`` writes) whose bytes depend on the arrays only: entries in
+    sorted order with a fixed timestamp, so the same arrays give the same file (``np.savez`` stamps the
+    current time into every zip entry)."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name in sorted(arrays):
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            with zf.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(arrays[name]), allow_pickle=False)
+
+
 def save_arrays(path: Path, arrays: dict[str, NDArray[Any]]) -> None:
-    """Write ``arrays`` with their digest to ``path`` atomically."""
+    """Write ``arrays`` with their digest to ``path`` atomically; the same arrays give the same bytes."""
     payload = dict(arrays)
     payload["__digest__"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
-    write_atomic(path, lambda tmp: np.savez(tmp, **payload))  # type: ignore[arg-type]
+    write_atomic(path, lambda tmp: _write_npz(tmp, payload))
 
 
 def load_arrays(path: Path) -> dict[str, NDArray[Any]]:
