@@ -187,3 +187,19 @@ def test_check_passes_on_twenty_subjects_of_val_and_of_test(tmp_path):
     assert doc["n_failed"] == 0, doc["failures"]
     for env_id in envs:
         assert doc["envs"][env_id]["n_ok"] == 41
+
+
+def test_planning_subject_1100_twice_gives_the_same_bytes(scene, tmp_path, monkeypatch):
+    """Planning is bit-reproducible (single-threaded registration, noise seeded by the subject): a fresh cache
+    plans subject 1100 to the same bytes each time."""
+    from rus_gym.envs import plans
+    from rus_gym.envs.plans.tang import cached_probe_paths
+
+    digests = []
+    for k in range(2):
+        monkeypatch.setenv("RUS_GYM_CACHE", str(tmp_path / f"cache{k}"))
+        monkeypatch.setattr(plans, "_MEMO", {})
+        cached_probe_paths(TEST[0], scene)
+        (f,) = (tmp_path / f"cache{k}" / "plans").glob(f"tang_{TEST[0]}_*.npz")
+        digests.append(f.read_bytes())
+    assert TEST[0] == 1100 and digests[0] == digests[1]

@@ -132,8 +132,9 @@ def camera_reachable(scene: Scene, T_world_camera: NDArray[np.float64]) -> bool:
 def park_arm(scene: Scene) -> None:
     """Turn the arm's base joint by 180°, out of the camera's field of view: the camera poses of the planning
     stage are commanded directly, and at its home pose the arm stands between the camera and the chest and
-    hides part of the ROI."""
-    q = scene.q.copy()
+    hides part of the ROI. Parked from the home pose, so parking twice leaves it parked (turning the current
+    pose again would bring it back into view)."""
+    q = scene.q_home.copy()
     q[0] += np.pi
     scene.reset(q)
 

@@ -1,0 +1,170 @@
+"""The shared parts environments are composed of: path follower, probe command, multi-rate loop, feature
+tables, termination rules, the plan cache and the composite frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rus_gym.envs.base import TerminationRules
+from rus_gym.envs.features import Feature, FeatureTable
+from rus_gym.envs.plans import cached_paths
+from rus_gym.envs.render import Label, Trace, composite_frame
+from rus_gym.envs.scan import MultiRateLoop, PathFollower, ProbeCommand, clip_scalar, path_length
+from rus_gym.geometry import rotx, roty, transform
+
+
+def _line(n, length, y=0.0):
+    """n poses along x over ``length`` m, probe looking down."""
+    return np.stack([transform(rotx(np.pi), [x, y, 0.1]) for x in np.linspace(0.0, length, n)])
+
+
+def test_path_follower_advances_switches_paths_and_reports_progress():
+    paths = [_line(11, 0.10), _line(6, 0.05, y=0.02)]
+    f = PathFollower(paths, speed=0.03, dt=1.0)
+    assert f.lengths == pytest.approx([0.10, 0.05])
+    f.begin([1, 0])  # the second path first (boustrophedon orders are the env's choice)
+    assert f.index == 1 and f.progress() == 0.0
+    f.advance()
+    np.testing.assert_allclose(f.pose()[:3, 3], [0.03, 0.02, 0.1], atol=1e-12)
+    assert f.progress() == pytest.approx(0.03 / 0.15)
+    f.advance()
+    assert f.path_done() and f.next_path() and f.index == 0 and f.s == 0.0
+    assert f.progress() == pytest.approx(0.05 / 0.15)
+    for _ in range(4):
+        f.advance()
+    assert f.path_done() and not f.next_path()
+    assert f.progress() == 1.0
+    np.testing.assert_allclose(f.pose()[:3, 3], [0.10, 0.0, 0.1], atol=1e-12)  # clamped at the path's end
+    with pytest.raises(ValueError, match="paths=\\[\\] is empty"):
+        PathFollower([], 0.01, 1 / 30)
+
+
+def test_path_follower_slerps_between_poses():
+    P = np.stack([transform(np.eye(3), [0, 0, 0]), transform(roty(0.4), [0.01, 0, 0])])
+    f = PathFollower([P], speed=0.005, dt=1.0)
+    f.begin([0])
+    f.advance()
+    T = f.pose()
+    np.testing.assert_allclose(T[:3, :3], roty(0.2), atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], [0.005, 0, 0], atol=1e-12)
+    assert path_length(P) == pytest.approx(0.01)
+
+
+def test_probe_command_limits_and_modes():
+    c = ProbeCommand(max_tilt_step=0.1, max_tilt=0.25, max_depth=0.004)
+    c.apply(np.array([1.0, -1.0, 0.5]), law_steer=0.05, law_dz=0.001, residual=True)
+    assert c.tilt_in == pytest.approx(0.15) and c.tilt_out == pytest.approx(-0.1)
+    assert c.depth == pytest.approx(-0.001 + 0.002)
+    for _ in range(5):
+        c.apply(np.array([1.0, -1.0, 0.0]), law_steer=0.05, law_dz=0.0, residual=False)
+    assert c.tilt_in == 0.25 and c.tilt_out == -0.25  # the accumulated tilts stop at ±max_tilt
+    c.apply(np.zeros(3), law_steer=0.05, law_dz=0.001, residual=False)
+    assert c.tilt_in == 0.25 and c.depth == 0.0  # absolute: the law is not applied
+    c.reset()
+    T = c.pose(transform(np.eye(3), [0, 0, 0.1]), indentation=0.003)
+    np.testing.assert_allclose(T[:3, 3], [0, 0, 0.103])  # pushed along the beam (+z of the probe)
+    assert clip_scalar(float("nan"), 0, 1) != clip_scalar(float("nan"), 0, 1)  # NaN kept, as np.clip
+
+
+def test_multi_rate_loop_interpolates_the_joint_target_and_samples_force():
+    class FakeScene:
+        def __init__(self):
+            self.q_target = np.zeros(2)
+            self.targets, self.substeps = [], []
+            self.model = type("M", (), {"opt": type("O", (), {"timestep": 0.002})()})()
+
+        def set_probe_target(self, T):
+            return type("R", (), {"q": np.array([1.0, 2.0])})()
+
+        def set_joint_target(self, q):
+            self.targets.append(q.copy())
+
+        def step_control_period(self, n_substeps):
+            self.substeps.append(n_substeps)
+
+        def contact_force_normal(self):
+            return 5.0
+
+    sc = FakeScene()
+    samples = []
+    MultiRateLoop((2, 3)).run(sc, np.eye(4), lambda f, dt: samples.append((f, dt)))
+    np.testing.assert_allclose(sc.targets, [[0.5, 1.0], [1.0, 2.0]])
+    assert sc.substeps == [2, 3] and samples == [(5.0, 0.004), (5.0, 0.006)]
+    with pytest.raises(ValueError, match="chunks"):
+        MultiRateLoop(())
+
+
+def test_feature_table_builds_the_box_and_clips_the_vector():
+    class E:
+        a = 0.5
+        block = np.array([2.0, -3.0, 0.25])
+
+    table = FeatureTable([
+        Feature("a", 0.0, 1.0, lambda e: e.a, "a scalar"),
+        Feature("b", -1.0, 1.0, lambda e: e.block, "a block", size=3),
+    ])
+    assert table.names == ("a", "b_0", "b_1", "b_2") and table.index["b_1"] == 2
+    space = table.space()
+    np.testing.assert_array_equal(space.low, [0, -1, -1, -1])
+    v = table.vector(E())
+    np.testing.assert_array_equal(v, np.array([0.5, 1.0, -1.0, 0.25], np.float32))
+    assert v.dtype == np.float32 and space.contains(v)
+    assert [r[0] for r in table.describe()] == list(table.names)
+    with pytest.raises(ValueError, match="declared twice"):
+        FeatureTable([Feature("a", 0, 1, lambda e: 0), Feature("a", 0, 1, lambda e: 0)])
+    with pytest.raises(ValueError, match="low < high"):
+        FeatureTable([Feature("a", 1, 0, lambda e: 0)])
+
+
+def test_termination_rules():
+    rules = TerminationRules(force_abort=15.0, contact_loss_s=0.1)
+    assert rules.check(16.0, True, 1 / 30) == "force_abort"
+    assert [rules.check(1.0, False, 1 / 30) for _ in range(4)] == [None, None, None, "contact_lost"]
+    rules.reset()
+    assert rules.check(1.0, False, 1 / 30) is None
+    # a task that lifts the probe between patches: contact loss never ends the episode
+    lifts = TerminationRules(contact_loss_s=None)
+    assert all(lifts.check(0.0, False, 1.0) is None for _ in range(100))
+    assert lifts.check(20.0, False, 1.0) == "force_abort"
+    with pytest.raises(ValueError, match="force_abort"):
+        TerminationRules(force_abort=0.0)
+    with pytest.raises(ValueError, match="contact_loss_s"):
+        TerminationRules(contact_loss_s=-1.0)
+
+
+def test_plan_cache_memory_disk_and_damaged_files(tmp_path, monkeypatch):
+    from rus_gym.envs import plans
+
+    monkeypatch.setenv("RUS_GYM_CACHE", str(tmp_path))
+    monkeypatch.setattr(plans, "_MEMO", {})
+    calls = []
+
+    def plan():
+        calls.append(1)
+        return [_line(3, 0.01), _line(4, 0.02)]
+
+    a = cached_paths("test", 7, "k1", plan)
+    b = cached_paths("test", 7, "k1", plan)
+    assert len(calls) == 1 and a is b
+    monkeypatch.setattr(plans, "_MEMO", {})
+    c = cached_paths("test", 7, "k1", plan)  # from disk
+    assert len(calls) == 1 and all(np.array_equal(x, y) for x, y in zip(a, c))
+    f = next((tmp_path / "plans").glob("test_7_k1.npz"))
+    f.write_bytes(b"damaged")
+    monkeypatch.setattr(plans, "_MEMO", {})
+    cached_paths("test", 7, "k1", plan)  # planned again
+    assert len(calls) == 2
+    cached_paths("test", 7, "k2", plan)  # another key: another plan
+    assert len(calls) == 3
+
+
+def test_composite_frame_layout():
+    bmode = np.full((128, 128), 100, np.uint8)
+    scene = np.zeros((240, 320, 3), np.uint8)
+    img = composite_frame(bmode, scene, [Trace(np.linspace(0, 10, 50), 0.0, 10.0, 90, 84, (255, 0, 0))],
+                          [Label("F 5.0 N", 4, (0, 0, 0))])
+    assert img.shape == (256 + 96, 256 + 341, 3) and img.dtype == np.uint8
+    assert (img[:256, :256] == 100).all()
+    strip = img[256:]
+    assert (strip[..., 0] > 200).any() and (strip[..., 1] < 50).any()  # the red trace is drawn
