@@ -35,3 +35,20 @@ def plan_s() -> Result:
                "points_per_view": float(views[0].shape[0]), "paths": float(out["paths"]),
                "poses": float(out["poses"])},
     )
+
+
+@register("pipeline.huang.reconstruct_s", unit="s")
+def reconstruct_s() -> Result:
+    """Huang's Bezier reconstruction of 102 tracked frames into a 96 × 106 × 262 voxel grid (the thyroid row of
+    Table II), one core; target ≤ 0.5 s (the paper took 8.7 s). Reference: the same method in plain vectorised
+    numpy, in the same run."""
+    from rus_gym.bench import Reference
+    from rus_gym.pipeline.reconstruct import VoxelGrid, reconstruct_bezier, reconstruct_bezier_numpy
+    from rus_gym.pipeline.synthetic import synthetic_sweep
+
+    frames = synthetic_sweep(lambda p: np.sin(60 * p[:, 0]) * np.cos(40 * p[:, 1]) + 50 * p[:, 2])
+    grid = VoxelGrid(np.zeros(3), 0.0001, (96, 106, 262))
+    t = median_time(lambda: reconstruct_bezier(frames, grid), warmup=1, repeat=5)
+    t_ref = median_time(lambda: reconstruct_bezier_numpy(frames, grid), warmup=0, repeat=1)
+    return Result(t, reference=Reference("numpy Bezier (same method, vectorised)", t_ref, "s"),
+                  extra={"target_s": 0.5, "paper_s": 8.7, "frames": 102.0, "voxels": float(96 * 106 * 262)})

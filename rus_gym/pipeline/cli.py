@@ -1,4 +1,4 @@
-"""Command line of rus_gym.pipeline for real data (Tang et al. 2024).
+"""Command line of rus_gym.pipeline for real data (Tang et al. 2024, Huang et al.).
 
 ``python -m rus_gym.pipeline plan-cardiac --cloud body.ply --keypoints kp.json [--views more.ply …]
 --out plan.json`` — the planning stage (:func:`rus_gym.pipeline.plan_cardiac`); the poses come out in the
@@ -6,6 +6,11 @@ input cloud's frame, in metres and degrees (stated in the file).
 
 ``python -m rus_gym.pipeline isc --video echo.mp4 --out angles.csv`` — the image steering control
 (Tang Algorithm 1) on every frame of a video: steering angle Φ (degrees), μ0, a, b per frame.
+
+``python -m rus_gym.pipeline reconstruct FRAMES.npz --out volume.nii.gz [--method bezier|pnn] [--voxel-mm 0.2]``
+— 3-D reconstruction of tracked B-scans (Huang IV, :mod:`rus_gym.pipeline.reconstruct`): ``FRAMES.npz`` holds
+``images`` (N×H×W), ``T_ref_image`` (N×4×4 poses of the image planes, m; pixel (u, v) at (s_x·u, s_y·v, 0)) and
+``spacing`` (s_x, s_y in m); the NIfTI file carries the voxel spacing and origin in mm.
 
 Keypoint file: JSON with ``A``, ``B``, ``C``, ``D`` (left shoulder, right shoulder, left hip, right hip; the
 long names ``left_shoulder`` … are accepted too) as ``[x, y, z]`` in the cloud's frame, and an optional
@@ -205,6 +210,19 @@ def _isc(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reconstruct(args: argparse.Namespace) -> int:
+    from rus_gym.pipeline.reconstruct import TrackedFrames, empty_fraction, reconstruct, save_nifti
+
+    frames = TrackedFrames.load(args.frames)
+    if not (args.voxel_mm > 0):
+        raise ValueError(f"--voxel-mm={args.voxel_mm!r}; allowed: a positive voxel edge in mm")
+    vol, grid = reconstruct(frames, args.voxel_mm * 1e-3, args.method, margin=args.margin_mm * 1e-3)
+    save_nifti(args.out, vol, grid)
+    print(f"wrote {args.out}: {len(frames)} frames -> {' x '.join(map(str, grid.shape))} voxels of "
+          f"{args.voxel_mm:g} mm ({args.method}), {100 * empty_fraction(vol):.1f} % empty")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m rus_gym.pipeline", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -237,6 +255,14 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--sigma-ratio", type=float, default=1.0, help="sigma = ratio * mu0")
     q.add_argument("--gate", type=float, default=0.16, help="steer only when mu0 > gate")
     q.set_defaults(func=_isc)
+    r = sub.add_parser("reconstruct", help="Huang IV: tracked B-scans -> 3-D volume (NIfTI, mm affine)")
+    r.add_argument("frames", help=".npz with images (NxHxW), T_ref_image (Nx4x4, m) and spacing (s_x, s_y in m)")
+    r.add_argument("--out", required=True, help="volume to write (.nii or .nii.gz)")
+    r.add_argument("--method", default="bezier", choices=["bezier", "pnn"],
+                   help="bezier: the paper's cubic Bezier over 4 frames; pnn: pixel nearest neighbour + hole filling")
+    r.add_argument("--voxel-mm", type=float, default=0.2, help="voxel edge (mm)")
+    r.add_argument("--margin-mm", type=float, default=0.0, help="grid margin around the frames (mm)")
+    r.set_defaults(func=_reconstruct)
     return ap
 
 

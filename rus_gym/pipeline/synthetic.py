@@ -10,14 +10,16 @@ material of Tang et al.'s Fig. 6A. Used by the tests, the bench and as a CLI dem
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rus_gym.geometry import rotation_about, transform
 
-__all__ = ["SyntheticTorso", "synthetic_views"]
+__all__ = ["SyntheticTorso", "synthetic_sweep", "synthetic_views"]
 
 
 @dataclass(frozen=True)
@@ -106,3 +108,29 @@ def synthetic_views(
         Ti[:3, 3] = -T_err[:3, :3].T @ T_err[:3, 3]
         truths.append(Ti)
     return views, t.keypoints(), truths
+
+
+def synthetic_sweep(
+    field: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    n_frames: int = 102,
+    size: tuple[int, int] = (106, 96),
+    spacing: float = 0.0004,
+    length: float = 0.0262,
+    tilt: float = 0.0,
+) -> Any:
+    """Tracked frames of a straight sweep through a known 3-D ``field`` (reference-frame points N×3 → values):
+    ``n_frames`` images of ``size`` (rows, cols) pixels of ``spacing`` in planes normal to z, spread over
+    ``length``, each tilted by ``tilt`` (rad) about its image x axis. Exact samples of the field: a
+    reconstruction of them can be checked against the field itself (tests, ``pipeline.huang.reconstruct_s``)."""
+    from rus_gym.geometry import rotx
+    from rus_gym.pipeline.reconstruct import TrackedFrames
+
+    h, w = size
+    u, v = np.meshgrid(np.arange(w) * spacing, np.arange(h) * spacing)
+    local = np.stack([u.ravel(), v.ravel(), np.zeros(u.size), np.ones(u.size)], axis=1)
+    poses, images = [], []
+    for z in np.linspace(0.0, length, n_frames):
+        T = transform(rotx(tilt), [0.0, 0.0, z])
+        poses.append(T)
+        images.append(field((local @ T.T)[:, :3]).reshape(h, w))
+    return TrackedFrames(np.array(images, np.float32), np.array(poses), (spacing, spacing))
