@@ -144,5 +144,5 @@ def test_frames_file_round_trip_corrupt_files_and_the_cli(tmp_path, capsys):
     assert main(["reconstruct", str(tmp_path / "mism.npz"), "--out", str(tmp_path / "y.nii.gz")]) == 2
     assert "one pose per image" in capsys.readouterr().err
     assert not (tmp_path / "x.nii.gz").exists() and not (tmp_path / "y.nii.gz").exists()
-    with pytest.raises(ValueError, match=".nii"):
+    with pytest.raises(ValueError, match=r"a \.nii or \.nii\.gz path"):
         save_nifti(tmp_path / "v.npy", vol, grid)
