@@ -2,7 +2,10 @@
 
 Tang et al. 2024 (cardiac): :mod:`.camera_adjust` (2.2.1), :mod:`.cloud` (2.2.2), :mod:`.roi` (2.2.3),
 :mod:`.paths` (2.3.1), :mod:`.poses` (2.3.2) and the whole stage in :func:`plan_cardiac` (:mod:`.tang`).
-CLI: ``python -m rus_gym.pipeline plan-cardiac …`` and ``python -m rus_gym.pipeline isc …``.
+Huang et al. (3-D sweep): :mod:`.huang` (Kinect deprojection and calibration chain, the R > G > B range, the
+single-sweep rule, poses from triangle normals) and :mod:`.reconstruct` (tracked B-scans → volume, Bezier and
+pixel nearest-neighbour).
+CLI: ``python -m rus_gym.pipeline plan-cardiac …``, ``… isc …`` and ``… reconstruct …``.
 """
 
 from rus_gym.pipeline.camera_adjust import (
