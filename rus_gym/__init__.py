@@ -15,6 +15,7 @@ __version__ = "0.1.0"
 # Later issues add rows; tests/test_registry.py walks whatever is here.
 ENVIRONMENTS: Final[tuple[dict[str, Any], ...]] = (
     {"id": "RusCardiac-v0", "entry_point": "rus_gym.envs.cardiac:CardiacEnv", "max_episode_steps": 3000},
+    {"id": "RusSweep3D-v0", "entry_point": "rus_gym.envs.sweep3d:SweepEnv", "max_episode_steps": 3000},
 )
 
 

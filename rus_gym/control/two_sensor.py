@@ -17,7 +17,8 @@ error, ``d = d_max · min(1, |e| / f)`` (e the mean error for translations, the 
 rotations), so the loop slows down near the band and never exceeds the paper's limits.
 
 Signs: ``d > 0`` presses into the tissue; ``θ > 0`` presses the *left* sensor harder (the rus_gym probe's
-``−x`` end), i.e. a rotation by ``−θ`` about the probe's ``y`` axis.
+``−x`` end), i.e. a rotation by ``+θ`` about the probe's own ``y`` axis (``R ← R·R_y(θ)`` with z along the
+beam: the ``+x`` end lifts, the ``−x`` end presses; RusSweep3D-v0 checks it in closed loop).
 """
 
 from __future__ import annotations

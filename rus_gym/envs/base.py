@@ -291,6 +291,25 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
     def _render_frame(self) -> NDArray[np.uint8]:
         raise NotImplementedError
 
+    def _end_info(self) -> dict[str, Any]:
+        """Extra ``info`` of the episode's last step (e.g. a final coverage); none by default."""
+        return {}
+
+    def _surface_points_around(self, points_world: NDArray[np.float64], margin: float,
+                               step: int = 4) -> NDArray[np.float64]:
+        """World points (N×3) of the subject's skin within ``margin`` of ``points_world`` in the body's x-y
+        plane, every ``step`` heightmap cells (for reports' 3D path plots)."""
+        sc = self.task.scene
+        hm = sc.heightmap
+        pb = points_world @ sc.T_body_world[:3, :3].T + sc.T_body_world[:3, 3]
+        lo, hi = pb.min(axis=0) - margin, pb.max(axis=0) + margin
+        ny, nx = hm.shape
+        X, Y = np.meshgrid(hm.x0 + np.arange(0, nx, step) * hm.dx, hm.y0 + np.arange(0, ny, step) * hm.dy)
+        Z = hm.z[::step, ::step]
+        sel = (lo[0] <= X) & (hi[0] >= X) & (lo[1] <= Y) & (hi[1] >= Y) & (Z > 0)
+        body = np.stack([X[sel], Y[sel], Z[sel]], axis=-1)
+        return body @ sc.T_world_body[:3, :3].T + sc.T_world_body[:3, 3]
+
     # --- gymnasium API -----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         super().reset(seed=seed)
@@ -361,6 +380,8 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         if reason is not None:
             info["termination"] = reason
         truncated = bool(info.pop("path_end", False))
+        if terminated or truncated:
+            info.update(self._end_info())
         info.update(book.info())
         info["actions_clipped"] = n_clipped
         info["actions_clipped_total"] = self._clipped_total

@@ -427,20 +427,10 @@ class CardiacEnv(RusEnv):
         return {"image": img, "features": f}
 
     def body_surface_points(self, step: int = 4) -> NDArray[np.float64]:
-        """World points (N×3) of the subject's skin around the scan paths (for reports' 3D path plots)."""
+        """World points (N×3) of the subject's skin around the scan path(s) (for reports' 3D path plots)."""
         if self.task is None:
             raise RuntimeError("body_surface_points() called before reset()")
-        sc = self.task.scene
-        hm = sc.heightmap
-        pts_w = np.concatenate([P[:, :3, 3] for P in self.task.paths])
-        pb = pts_w @ sc.T_body_world[:3, :3].T + sc.T_body_world[:3, 3]
-        lo, hi = pb.min(axis=0) - 0.06, pb.max(axis=0) + 0.06
-        ny, nx = hm.shape
-        X, Y = np.meshgrid(hm.x0 + np.arange(0, nx, step) * hm.dx, hm.y0 + np.arange(0, ny, step) * hm.dy)
-        Z = hm.z[::step, ::step]
-        sel = (lo[0] <= X) & (hi[0] >= X) & (lo[1] <= Y) & (hi[1] >= Y) & (Z > 0)
-        body = np.stack([X[sel], Y[sel], Z[sel]], axis=-1)
-        return body @ sc.T_world_body[:3, :3].T + sc.T_world_body[:3, 3]
+        return self._surface_points_around(np.concatenate([P[:, :3, 3] for P in self.task.paths]), 0.06, step)
 
     # ------------------------------------------------------------------------------------------------------
     # pictures

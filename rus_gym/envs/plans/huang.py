@@ -1,0 +1,157 @@
+"""Huang et al.'s planning stage on a simulated scene: Kinect capture → scan range → single sweep → probe poses.
+
+Steps (001_42faa4cbf2bf5233.txt, II-A to II-D, with :mod:`rus_gym.pipeline.huang`):
+
+1. one RGB-D capture with the Kinect preset (f ≈ 525 px) from a pose 0.6 m above the middle of the left
+   forearm, looking down, the image x axis along the forearm (elbow → wrist) — Huang's camera looks down at
+   the scanned part from a fixed bracket;
+2. the scan range: skin pixels by the R > G > B rule *and* inside the footprint of the forearm's label volume.
+   Huang's camera sees the phantom or forearm alone; ours also sees the torso, so the range is restricted to
+   the scanned part (a named departure);
+3. the single-sweep rule with the probe width in pixels at the surface's depth (the forearm is narrower than
+   2w, so the path is the range's midline, along the forearm), shortened by half a probe width at each end;
+4. the path pixels and the range are lifted to world points with the depth image; the probe poses come from
+   triangle normals (:func:`rus_gym.pipeline.huang.sweep_poses`), positions and beam directions smoothed over
+   25 points (about 25 mm; the paper smooths the surface around the path, and depth noise would otherwise
+   make the path jitter), then spaced at equal arc length.
+
+The plan is cached per subject (:func:`rus_gym.envs.plans.cached_paths`, keyed by :func:`plan_key`). The arm
+is parked out of the camera's view while it captures.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rus_gym.anatomy.volume import LabelVolume
+from rus_gym.envs.plans.tang import park_arm
+from rus_gym.errors import DegenerateInputError
+from rus_gym.geometry import transform
+from rus_gym.pipeline.huang import skin_mask, sweep_line, sweep_poses
+from rus_gym.world.camera import RGBDCamera
+from rus_gym.world.scene import Scene
+
+__all__ = ["PLAN_VERSION", "cached_sweep", "plan_key", "plan_sweep"]
+
+PLAN_VERSION = "huang-plan-1"
+"""Bump with any change of the planning stage that changes its output."""
+CAMERA_HEIGHT = 0.6
+"""Camera height above the forearm (m): the Kinect's 0.5 m near range plus a margin."""
+PROBE_WIDTH = 0.038
+"""The L9-4/38 linear array's width (m), w of the single-sweep rule."""
+SMOOTH = 25
+"""Moving-average window (points) of the path's positions and normals."""
+SPACING = 0.001
+"""Arc-length spacing of the planned poses (m)."""
+ELBOW, WRIST = 7, 9
+"""COCO indices of the left elbow and wrist."""
+
+
+def camera_pose(scene: Scene) -> NDArray[np.float64]:
+    """The capture pose (OpenCV axes) above the left forearm."""
+    kp = scene.keypoints_world()
+    a, b = kp[ELBOW], kp[WRIST]
+    up = scene.T_world_body[:3, 2]
+    x = (b - a) - ((b - a) @ up) * up
+    x /= np.linalg.norm(x)
+    z = -up
+    y = np.cross(z, x)
+    return transform(np.stack([x, y, z], axis=1), 0.5 * (a + b) + up * CAMERA_HEIGHT)
+
+
+def _smooth(a: NDArray[np.float64], k: int) -> NDArray[np.float64]:
+    if len(a) < k:
+        return a
+    pad = np.concatenate([np.repeat(a[:1], k // 2, axis=0), a, np.repeat(a[-1:], k // 2, axis=0)])
+    kernel = np.ones(k) / k
+    return np.stack([np.convolve(pad[:, d], kernel, mode="valid") for d in range(a.shape[1])], axis=1)
+
+
+def _equal_arc(T: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
+    """Poses resampled at equal arc length (positions linear, orientations of the nearest original pose)."""
+    p = T[:, :3, 3]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    if s[-1] < 2 * spacing:
+        raise DegenerateInputError(
+            f"the sweep is {s[-1] * 1e3:.1f} mm long; allowed: at least {2 * spacing * 1e3:.0f} mm"
+        )
+    t = np.arange(0.0, s[-1] + 1e-12, spacing)
+    out = np.empty((len(t), 4, 4))
+    for d in range(3):
+        out[:, d, 3] = np.interp(t, s, p[:, d])
+    idx = np.clip(np.searchsorted(s, t), 0, len(s) - 1)
+    out[:, :3, :3] = T[idx, :3, :3]
+    out[:, 3] = [0.0, 0.0, 0.0, 1.0]
+    return out
+
+
+def plan_sweep(scene: Scene, forearm: LabelVolume, rng: np.random.Generator,
+               camera: RGBDCamera | None = None) -> NDArray[np.float64]:
+    """Huang's planning stage on ``scene`` (see the module docstring): the probe poses (N×4×4, world) of the
+    sweep. ``forearm``: the forearm's label volume (body frame); the scan range keeps the skin pixels with
+    forearm tissue 3 mm under them."""
+    cam = camera or RGBDCamera(preset="kinect")
+    park_arm(scene)
+    T_cam = camera_pose(scene)
+    depth, rgb = cam.capture(scene, T_cam, rng)
+    K = cam.K
+    rows, cols = np.nonzero(depth > 0)
+    z = depth[rows, cols]
+    pc = np.stack([(cols - K.cx) * z / K.fx, (rows - K.cy) * z / K.fy, z], axis=1)
+    pw = pc @ T_cam[:3, :3].T + T_cam[:3, 3]
+    pb = pw @ scene.T_body_world[:3, :3].T + scene.T_body_world[:3, 3]
+    inside = forearm.sample(pb - scene.T_body_world[:3, :3] @ (scene.T_world_body[:3, 2] * 0.003)) != 0
+    roi = np.zeros(depth.shape, bool)
+    roi[rows[inside], cols[inside]] = True
+    mask = skin_mask(rgb, depth) & roi
+    if mask.sum() < 100:
+        raise DegenerateInputError(f"the scan range holds {int(mask.sum())} pixels; allowed: a forearm in view")
+    z_mean = float(depth[mask].mean())
+    line = sweep_line(mask, probe_width_px=PROBE_WIDTH * K.fx / z_mean)
+    lin = {(int(c), int(r)): k for k, (c, r) in enumerate(zip(cols, rows))}
+    path_idx = [lin[(int(u), int(v))] for u, v in line.pixels if (int(u), int(v)) in lin]
+    cloud = pw[mask[rows, cols]]
+    path = _smooth(pw[path_idx], SMOOTH)
+    up = scene.T_world_body[:3, 2]
+    poses = sweep_poses(path, cloud, radius=0.012, up=up)
+    T = poses.T_ref_probe
+    # smooth the beam directions too, then rebuild orthonormal frames with the array across the sweep
+    zs = _smooth(T[:, :3, 2], SMOOTH)
+    zs /= np.linalg.norm(zs, axis=1, keepdims=True)
+    for k in range(len(T)):
+        x = T[k, :3, 0] - (T[k, :3, 0] @ zs[k]) * zs[k]
+        x /= np.linalg.norm(x)
+        T[k, :3, :3] = np.stack([x, np.cross(zs[k], x), zs[k]], axis=1)
+    return _equal_arc(T, SPACING)
+
+
+def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None) -> str:
+    """:data:`PLAN_VERSION` and the plan's inputs: the subject's body, its placement, robot and camera."""
+    from rus_gym.anatomy import draw_params
+    from rus_gym.anatomy.cache import cache_key
+
+    cam = camera or RGBDCamera(preset="kinect")
+    payload = {
+        "version": PLAN_VERSION,
+        "subject": cache_key("human", draw_params(subject_id).as_dict()),
+        "T_world_body": np.round(scene.T_world_body, 9).tolist(),
+        "robot": scene.robot.name,
+        "camera": {"preset": cam.preset, "intrinsics": asdict(cam.K), "noise": asdict(cam.noise)},
+        "settings": [CAMERA_HEIGHT, PROBE_WIDTH, SMOOTH, SPACING],
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+def cached_sweep(subject_id: int, scene: Scene, forearm: LabelVolume) -> NDArray[np.float64]:
+    """:func:`plan_sweep` of a subject, planned once (sensor noise seeded by the subject id) and cached."""
+    from rus_gym.envs.plans import cached_paths
+
+    def plan() -> list[NDArray[np.float64]]:
+        return [plan_sweep(scene, forearm, np.random.default_rng([subject_id, 15]))]
+
+    return cached_paths("huang", subject_id, plan_key(subject_id, scene), plan)[0]

@@ -1,0 +1,396 @@
+"""RusSweep3D-v0 — Huang et al.'s skin-inspired 3-D sweep (001_42faa4cbf2bf5233.txt) of a subject's forearm.
+
+## Description
+A UR5 carries the 38 mm linear probe (L9-4/38) with Huang's two edge force sensors along one straight sweep
+over the subject's left forearm. At reset the paper's planning stage runs on a simulated Kinect capture (scan
+range by R > G > B, the single-sweep rule, poses from triangle normals; :mod:`rus_gym.envs.plans.huang`),
+cached per subject. During the episode the probe advances along the sweep at ``scan_speed`` and Huang's
+two-sensor rule (section II-E, :func:`rus_gym.control.two_sensor.two_sensor_adjustment`, integrated as in
+Fig. 8) keeps both edge forces in the band around ``f_target``; the agent acts on the probe's tilt and depth on
+top of the rule (``action_mode="residual"``) or instead of it (``"absolute"``). Every frame is recorded with
+its pose (tracked B-scans, :meth:`SweepEnv.tracked_frames`) for 3-D reconstruction
+(:mod:`rus_gym.pipeline.reconstruct`); the reward counts the target's voxels newly imaged.
+
+## Action Space
+``Box(-1, 1, (3,), float32)``, scaled inside the env:
+
+| index | meaning | min | max | unit |
+|---|---|---|---|---|
+| 0 | tilt increment about the axis normal to V_p and V_e (probe y) | −max_tilt_step_deg | +max_tilt_step_deg | deg |
+| 1 | tilt increment about V_e (probe x, along the array) | −max_tilt_step_deg | +max_tilt_step_deg | deg |
+| 2 | depth offset along V_p (positive presses) | −max_depth_mm | +max_depth_mm | mm |
+
+Accumulated tilts are limited to ±``max_tilt_deg``. In residual mode the rule's rotation increment is added to
+index 0 and its integrated translation to index 2.
+
+## Observation Space
+``"image"``: ``Box(0, 255, (1, 128, 128), uint8)``; ``"features"``: :data:`FEATURES` (the two edge forces, the
+wrench, the tilt state and depth, progress, the rule's commands for the step, the per-column coupling of the
+frame in 16 bins, and the target coverage so far); ``"dict"``: both.
+
+## Rewards
+``r = Σ_k r_k``, each in ``info["reward_<k>"]``:
+
+* ``coverage = w_coverage · n_new / n_ref`` — target voxels (1 mm, body frame) newly imaged by this frame,
+  coupled and unshadowed (ground-truth labels), per ``n_ref`` = the voxels one fully coupled frame step of the
+  probe adds across a 1 cm deep target;
+* ``coupling = w_coupling · c̄`` — the frame's mean scanline coupling;
+* ``force = −w_force · k/2`` — ``k`` of the two edge sensors outside Huang's working range [1, 8] N;
+* ``action = −w_action · ‖a‖²/3``.
+
+## Starting State
+The probe on the sweep's first pose, pressed by the indentation of 5 N on the whole face
+(:data:`INITIAL_FORCE`).
+
+## Episode End
+Termination: either edge force (or the total contact force) above ``force_abort`` (15 N), or contact lost for
+longer than ``contact_loss_s``. Truncation: the end of the sweep.
+
+## Arguments
+``subjects``, ``obs_mode``, ``action_mode``, ``scan_speed`` (m/s, 0.005), ``f_target`` (N, 1.5), ``f_band``
+(N, 0.5: the band [1, 2] N at the low end of Huang's [1, 8] N — on a forearm narrower than the 38 mm face
+the edge sensors carry a tenth of the whole-face force each, so higher targets press the face past the 15 N
+abort), ``max_tilt_step_deg`` (1), ``max_tilt_deg`` (10), ``max_depth_mm`` (4), weights ``w_coverage,
+w_coupling, w_force, w_action``, ``render_mode``, ``force_abort``, ``contact_loss_s``, ``task_cache_size``.
+
+## Version History
+* v0: initial release (forearm sweeps; the papers' phantoms are to follow).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from rus_gym.envs.base import ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
+from rus_gym.envs.features import Feature, FeatureTable
+from rus_gym.envs.render import Label, Trace, composite_frame
+from rus_gym.envs.scan import CONTROL_HZ, MultiRateLoop, PathFollower, ProbeCommand, clip_scalar
+from rus_gym.envs.sensing import ProbeReading
+
+N_COLUMN_BINS = 16
+FORCE_RANGE = (1.0, 8.0)
+"""Huang II-E: both edge forces should fall in [1 N, 8 N]."""
+INITIAL_FORCE = 5.0
+"""Whole-face force of the starting indentation (N): the planned pose pressed by ``F / k_tissue``."""
+VOXEL = 0.001
+"""Edge of the coverage grid's voxels (m)."""
+TARGET_TISSUES = ("muscle", "extensor_carpi_ulnaris", "extensor_digiti_minimi", "extensor_digitorum",
+                  "extensor_carpi_radialis_brevis")
+"""The forearm muscles (the target of the sweep)."""
+
+FEATURES = FeatureTable([
+    Feature("edge_force", 0.0, 1.0, lambda e: e._reading.edges / 9.8, "edge forces (left, right) / 9.8 N", size=2),
+    Feature("force_x", -10.0, 10.0, lambda e: e._reading.wrench[0] / 10.0, "F/T force x, N/10"),
+    Feature("force_y", -10.0, 10.0, lambda e: e._reading.wrench[1] / 10.0, "F/T force y, N/10"),
+    Feature("force_z", -10.0, 10.0, lambda e: e._reading.wrench[2] / 10.0, "F/T force z, N/10"),
+    Feature("torque_x", -10.0, 10.0, lambda e: e._reading.wrench[3], "F/T torque x, N·m"),
+    Feature("torque_y", -10.0, 10.0, lambda e: e._reading.wrench[4], "F/T torque y, N·m"),
+    Feature("torque_z", -10.0, 10.0, lambda e: e._reading.wrench[5], "F/T torque z, N·m"),
+    Feature("tilt_normal", -1.0, 1.0, lambda e: e._cmd.tilt_in / e.max_tilt, "tilt about probe y / max_tilt"),
+    Feature("tilt_array", -1.0, 1.0, lambda e: e._cmd.tilt_out / e.max_tilt, "tilt about V_e / max_tilt"),
+    Feature("depth_offset", -1.0, 1.0, lambda e: e._cmd.depth / e.max_depth, "depth offset / max_depth"),
+    Feature("progress", 0.0, 1.0, lambda e: e._follower.progress(), "fraction of the sweep scanned"),
+    Feature("law_steer", -1.0, 1.0, lambda e: e._law_theta / e.max_tilt_step,
+            "the two-sensor rule's rotation for this step, action units"),
+    Feature("law_depth", -1.0, 1.0, lambda e: e._law_depth / e.max_depth,
+            "the two-sensor rule's integrated translation, action units"),
+    Feature("coupling", 0.0, 1.0, lambda e: e._column_coupling, "per-column coupling of the frame", size=N_COLUMN_BINS),
+    Feature("coverage", 0.0, 1.0, lambda e: e._coverage_fraction(), "share of the target's voxels imaged so far"),
+])
+"""The ``features`` observation, declared once."""
+FEATURE_NAMES = FEATURES.names
+
+
+@dataclass
+class SweepTask:
+    """Built once per subject: scene, simulator, the planned sweep, the target's voxels."""
+
+    subject_id: int
+    scene: Any
+    sim: Any
+    path: NDArray[np.float64]
+    target_lut: NDArray[np.bool_]
+    grid_origin: NDArray[np.float64]
+    grid_shape: tuple[int, int, int]
+    target_voxels: NDArray[np.bool_]
+    """Voxels of the coverage grid holding target tissue (ground truth)."""
+    T_probe_image: NDArray[np.float64]
+    pixel: float
+
+
+class SweepEnv(RusEnv):
+    """RusSweep3D-v0; see the module docstring."""
+
+    signals: ClassVar[tuple[Signal, ...]] = (
+        Signal("coverage", "", "higher", "share of the target's voxels imaged so far"),
+        Signal("new_target_voxels", "", "higher", "target voxels this frame added"),
+        Signal("image_quality", "", "higher", "the frame's mean scanline coupling"),
+        Signal("force", "N", None, "total contact force"),
+        Signal("force_error", "N", None, "mean edge force − f_target"),
+        Signal("force_left", "N", None, "left edge sensor"),
+        Signal("force_right", "N", None, "right edge sensor"),
+        Signal("forces_in_range", "", "higher", "1 when both edge forces are in [1, 8] N"),
+        Signal("tilt_normal", "rad", None, "tilt about probe y"),
+        Signal("tilt_array", "rad", None, "tilt about V_e"),
+        Signal("depth_offset", "m", None, "depth offset along V_p"),
+        Signal("progress", "", None, "fraction of the sweep scanned"),
+        Signal("in_contact", "", None, "probe in contact with the skin"),
+    )
+    key_metrics: ClassVar[tuple[Metric, ...]] = (
+        Metric("mean_final_coverage", "target coverage", "", "higher",
+               "share of the target's voxels imaged by the end of the sweep (1 − empty-voxel fraction)"),
+        Metric("mean_forces_in_range", "both forces in [1, 8] N", "", "higher", "share of steps (Huang II-E)"),
+        Metric("mean_image_quality", "coupling", "", "higher", "mean scanline coupling"),
+    )
+    baselines: ClassVar[tuple[Baseline, ...]] = (
+        Baseline("two_sensor", "the paper's rule (II-E): both edge forces into the band", ("law_steer", "law_depth")),
+        Baseline("rigid", "the planned poses without force feedback (the paper's comparison run)", ()),
+        Baseline("random", "uniform random actions", (), random=True),
+    )
+    law_components: ClassVar[Mapping[str, int]] = {"law_steer": 0, "law_depth": 2}
+
+    def __init__(
+        self,
+        *,
+        subjects: str | int | Sequence[int] = "train",
+        obs_mode: str | ObsMode = ObsMode.DICT,
+        action_mode: str | ActionMode = ActionMode.RESIDUAL,
+        scan_speed: float = 0.005,
+        f_target: float = 1.5,
+        f_band: float = 0.5,
+        max_tilt_step_deg: float = 1.0,
+        max_tilt_deg: float = 10.0,
+        max_depth_mm: float = 4.0,
+        w_coverage: float = 1.0,
+        w_coupling: float = 0.25,
+        w_force: float = 0.25,
+        w_action: float = 0.01,
+        render_mode: str | None = None,
+        force_abort: float = 15.0,
+        contact_loss_s: float = 0.5,
+        task_cache_size: int = 8,
+    ):
+        super().__init__(subjects=subjects, obs_mode=obs_mode, action_mode=action_mode, render_mode=render_mode,
+                         force_abort=force_abort, contact_loss_s=contact_loss_s, task_cache_size=task_cache_size)
+        for name, v in {"scan_speed": scan_speed, "f_target": f_target, "f_band": f_band,
+                        "max_tilt_step_deg": max_tilt_step_deg, "max_tilt_deg": max_tilt_deg,
+                        "max_depth_mm": max_depth_mm}.items():
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r}; allowed: a positive finite number")
+        for name, v in {"w_coverage": w_coverage, "w_coupling": w_coupling, "w_force": w_force,
+                        "w_action": w_action}.items():
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}={v!r}; allowed: a finite weight >= 0")
+        self.scan_speed, self.f_target, self.f_band = float(scan_speed), float(f_target), float(f_band)
+        self.max_tilt_step = float(np.deg2rad(max_tilt_step_deg))
+        self.max_tilt = float(np.deg2rad(max_tilt_deg))
+        self.max_depth = float(max_depth_mm) * 1e-3
+        self.w = {"coverage": w_coverage, "coupling": w_coupling, "force": w_force, "action": w_action}
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+        image_space = gym.spaces.Box(0, 255, (1, 128, 128), np.uint8)
+        if self.obs_mode is ObsMode.IMAGE:
+            self.observation_space: gym.Space[Any] = image_space
+        elif self.obs_mode is ObsMode.FEATURES:
+            self.observation_space = FEATURES.space()
+        else:
+            self.observation_space = gym.spaces.Dict({"image": image_space, "features": FEATURES.space()})
+        self.dt = 1.0 / CONTROL_HZ
+        self._loop = MultiRateLoop()
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return FEATURE_NAMES
+
+    # ------------------------------------------------------------------------------------------------------
+    def _build_task(self, subject_id: int) -> SweepTask:
+        from rus_gym.anatomy import make_subject
+        from rus_gym.anatomy.tissues import label
+        from rus_gym.envs.plans.huang import cached_sweep
+        from rus_gym.ultrasound import Simulator, linear_probe
+        from rus_gym.ultrasound.metrics import target_lut
+        from rus_gym.world import build_scene
+
+        subject = make_subject(subject_id)
+        scene = build_scene(subject.heightmap, robot="ur5", probe="linear", camera="bracket",
+                            keypoints=subject.keypoints, tissue_damping_ratio=0.1)
+        forearm = subject.windows["forearm"]
+        path = cached_sweep(subject_id, scene, forearm)
+        probe = linear_probe(out_size=128)
+        sim = Simulator(subject.volumes_for("forearm"), probe, seed=subject_id)
+        lut = target_lut([label(n) for n in TARGET_TISSUES])
+        # coverage grid: 1 mm voxels (body frame) around the sweep, down to the probe's depth
+        pb = path[:, :3, 3] @ scene.T_body_world[:3, :3].T + scene.T_body_world[:3, 3]
+        half = probe.width / 2 + 0.005
+        lo = pb.min(axis=0) - np.array([half, half, probe.depth])
+        hi = pb.max(axis=0) + np.array([half, half, 0.005])
+        shape = tuple(int(np.ceil((h - l) / VOXEL)) + 1 for l, h in zip(lo, hi))
+        ax = [lo[d] + VOXEL * np.arange(shape[d]) for d in range(3)]
+        centres = np.stack(np.meshgrid(*ax, indexing="ij"), axis=-1).reshape(-1, 3)
+        target = lut[forearm.sample(centres)].reshape(shape)
+        x0, z0, px = probe.image_extent()
+        # image frame (u along the columns = probe x, v along the rows = probe z) in the probe frame
+        T_pi = np.eye(4)
+        T_pi[:3, :3] = np.stack([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], axis=1)
+        T_pi[:3, 3] = [x0 + 0.5 * px, 0.0, z0 + 0.5 * px]
+        return SweepTask(subject_id, scene, sim, path, lut, lo, shape, target, T_pi, px)  # type: ignore[arg-type]
+
+    def _reset_task(self, options: dict[str, Any]) -> dict[str, Any]:
+        task: SweepTask = self.task
+        task.sim.rng = np.random.default_rng(int(self.np_random.integers(2**63 - 1)))
+        self._follower = PathFollower([task.path], self.scan_speed, self.dt)
+        self._follower.begin([0])
+        self._cmd = ProbeCommand(self.max_tilt_step, self.max_tilt, self.max_depth)
+        self._law_depth = 0.0
+        self._law_theta = 0.0
+        self._d0 = INITIAL_FORCE / task.scene.tissue_stiffness
+        self._filled = np.zeros(task.grid_shape, bool)
+        self._n_target = max(int(task.target_voxels.sum()), 1)
+        self._frames: list[NDArray[np.uint8]] = []
+        self._poses: list[NDArray[np.float64]] = []
+        self._history: list[tuple[float, float, float]] = []
+        sc = task.scene
+        T0 = self._cmd.pose(self._follower.pose(), self._d0)
+        sc.reset()
+        res = sc.set_probe_target(T0, max_iter=200)
+        sc.reset(q=res.q)
+        sc.set_probe_target(T0)
+        for _ in range(3):
+            sc.step_control_period()
+        self._new = 0
+        self._sense()
+        return self._info()
+
+    def _sense(self) -> None:
+        from rus_gym.control.two_sensor import two_sensor_adjustment
+
+        task: SweepTask = self.task
+        sc = task.scene
+        self._reading = reading = ProbeReading.read(sc, task.sim.probe.n_lines, edges=True)
+        T_world_probe = sc.T_world_probe()
+        T_body_probe = sc.T_body_world @ T_world_probe
+        self._frame = fr = task.sim.render(T_body_probe, reading.coupling, force=reading.force, t=sc.time)
+        self._frames.append(fr.bmode.copy())
+        self._poses.append(T_world_probe @ task.T_probe_image)
+        cols = reading.coupling.reshape(N_COLUMN_BINS, -1).mean(axis=1)
+        self._column_coupling = cols
+        self._new = self._mark_coverage(T_body_probe)
+        fl, fr_ = float(reading.edges[0]), float(reading.edges[1])  # type: ignore[index]
+        cmd = two_sensor_adjustment(fl, fr_, self.f_target, self.f_band)
+        # Fig. 8: the integrator I(s) accumulates d; θ > 0 presses the left sensor, a rotation by −θ about y
+        self._law_depth = clip_scalar(self._law_depth + cmd.d, -self.max_depth, self.max_depth)
+        self._law_theta = clip_scalar(cmd.theta, -self.max_tilt_step, self.max_tilt_step)
+
+    def _mark_coverage(self, T_body_probe: NDArray[np.float64]) -> int:
+        """Mark the voxels this frame images (coupled, unshadowed, target tissue); returns how many are new."""
+        task: SweepTask = self.task
+        fr = self._frame
+        seen = fr.visible & task.target_lut[fr.labels]
+        r, c = np.nonzero(seen)
+        if r.size == 0:
+            return 0
+        T = T_body_probe @ task.T_probe_image
+        px = task.pixel
+        p = (T[:3, 0] * (c * px)[:, None] + T[:3, 1] * (r * px)[:, None]) + T[:3, 3]
+        idx = np.floor((p - task.grid_origin) / VOXEL + 0.5).astype(np.int64)
+        ok = np.all((idx >= 0) & (idx < np.array(task.grid_shape)), axis=1)
+        idx = idx[ok]
+        if idx.size == 0:
+            return 0
+        flat = np.unique(np.asarray(np.ravel_multi_index(tuple(idx.T), task.grid_shape)))
+        filled = self._filled.reshape(-1)
+        new = flat[~filled[flat] & task.target_voxels.reshape(-1)[flat]]
+        filled[new] = True
+        return int(new.size)
+
+    def _coverage_fraction(self) -> float:
+        return float(self._filled.sum() / self._n_target)
+
+    def _step_task(self, action: NDArray[np.float64], book: RewardBook) -> dict[str, Any]:
+        task: SweepTask = self.task
+        residual = self.action_mode is ActionMode.RESIDUAL
+        self._cmd.apply(action, self._law_theta, -self._law_depth, residual)
+        self._follower.advance()
+        self._loop.run(task.scene, self._cmd.pose(self._follower.pose(), self._d0))
+        path_end = self._follower.path_done()
+        self._sense()
+        edges = self._reading.edges
+        assert edges is not None
+        out = int(np.sum((edges < FORCE_RANGE[0]) | (edges > FORCE_RANGE[1])))
+        n_ref = max(self.scan_speed * self.dt / VOXEL, 1.0) * task.sim.probe.width / VOXEL * 10.0
+        w = self.w
+        book.add("coverage", w["coverage"] * self._new / n_ref)
+        book.add("coupling", w["coupling"] * float(self._reading.coupling.mean()))
+        book.add("force", -w["force"] * out / 2.0)
+        book.add("action", -w["action"] * float(action @ action) / 3.0)
+        self._history.append((float(edges[0]), float(edges[1]), self._cmd.tilt_in))
+        info = self._info()
+        info["path_end"] = path_end
+        return info
+
+    def _end_info(self) -> dict[str, Any]:
+        return {"final_coverage": self._coverage_fraction()}
+
+    def _info(self) -> dict[str, Any]:
+        edges = self._reading.edges
+        assert edges is not None
+        in_range = bool(np.all((edges >= FORCE_RANGE[0]) & (edges <= FORCE_RANGE[1])))
+        return {
+            "coverage": self._coverage_fraction(),
+            "new_target_voxels": float(self._new),
+            "image_quality": float(self._reading.coupling.mean()),
+            "force": self._reading.force,
+            # the force law's error: the mean edge force against the target (as Tang's force_error is)
+            "force_error": float(edges.mean()) - self.f_target,
+            "force_left": float(edges[0]),
+            "force_right": float(edges[1]),
+            "forces_in_range": float(in_range),
+            "tilt_normal": self._cmd.tilt_in,
+            "tilt_array": self._cmd.tilt_out,
+            "depth_offset": self._cmd.depth,
+            "progress": self._follower.progress(),
+            "in_contact": self._reading.in_contact,
+            "probe_position": self.task.scene.T_world_probe()[:3, 3].copy(),
+        }
+
+    def _observe(self) -> Any:
+        img = self._frame.bmode[None].copy()
+        if self.obs_mode is ObsMode.IMAGE:
+            return img
+        f = FEATURES.vector(self)
+        if self.obs_mode is ObsMode.FEATURES:
+            return f
+        return {"image": img, "features": f}
+
+    def tracked_frames(self) -> Any:
+        """The episode's B-scans with the world poses of their image planes, for
+        :func:`rus_gym.pipeline.reconstruct.reconstruct` (Huang IV)."""
+        from rus_gym.pipeline.reconstruct import TrackedFrames
+
+        if self.task is None:
+            raise RuntimeError("tracked_frames() called before reset()")
+        px = self.task.pixel
+        return TrackedFrames(np.stack(self._frames), np.stack(self._poses), (px, px))
+
+    def body_surface_points(self, step: int = 4) -> NDArray[np.float64]:
+        """World points (N×3) of the subject's skin around the scan path(s) (for reports' 3D path plots)."""
+        if self.task is None:
+            raise RuntimeError("body_surface_points() called before reset()")
+        return self._surface_points_around(self.task.path[:, :3, 3], 0.04, step)
+
+    def _render_frame(self) -> NDArray[np.uint8]:
+        hist = np.array(self._history).reshape(-1, 3)
+        scene_img = self.task.scene.render_rgb(320, 240, path=self.task.path[:, :3, 3])
+        traces = [Trace(hist[:, 0], 0.0, 10.0, 90, 84, (200, 40, 40)),
+                  Trace(hist[:, 1], 0.0, 10.0, 90, 84, (40, 160, 40)),
+                  Trace(hist[:, 2], -self.max_tilt, self.max_tilt, 90, 84, (40, 90, 200))]
+        edges = self._reading.edges
+        assert edges is not None
+        labels = [Label(f"L {edges[0]:4.1f} N", 4, (200, 40, 40)), Label(f"R {edges[1]:4.1f} N", 90, (40, 160, 40)),
+                  Label(f"cover {100 * self._coverage_fraction():4.1f} %", 180, (0, 0, 0))]
+        return composite_frame(self._frame.bmode, scene_img, traces, labels)
