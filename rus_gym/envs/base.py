@@ -246,6 +246,8 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
     law_components: ClassVar[Mapping[str, int]] = {}
     """Feature name → action index of each component of the paper's law, in action units (the features
     observation carries the law's command for the step, so a baseline reads it as an agent would)."""
+    features: ClassVar[Any] = None
+    """The env's :class:`~rus_gym.envs.features.FeatureTable` (the ``features`` observation), if it has one."""
 
     def __init__(
         self,
@@ -290,6 +292,57 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
 
     def _render_frame(self) -> NDArray[np.uint8]:
         raise NotImplementedError
+
+    @staticmethod
+    def _positive(**values: float) -> None:
+        """Raise for any argument that is not a positive finite number (naming it)."""
+        for name, v in values.items():
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r}; allowed: a positive finite number")
+
+    @staticmethod
+    def _weights(**weights: float) -> dict[str, float]:
+        """Reward weights ``w_<term>=value`` as ``{term: value}``; each a finite number >= 0."""
+        for name, v in weights.items():
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}={v!r}; allowed: a finite weight >= 0")
+        return {name.removeprefix("w_"): v for name, v in weights.items()}
+
+    def _setup_probe_scan(self, max_tilt_step_deg: float, max_tilt_deg: float, max_depth_mm: float,
+                          feature_space: gym.spaces.Box, image_size: int = 128) -> None:
+        """What every probe-scanning env sets up: the tilt and depth limits (SI), the 3-D ``Box(−1, 1)`` action
+        of :class:`~rus_gym.envs.scan.ProbeCommand`, the observation space, the control period and the
+        multi-rate loop."""
+        from rus_gym.envs.scan import MultiRateLoop
+
+        self._positive(max_tilt_step_deg=max_tilt_step_deg, max_tilt_deg=max_tilt_deg, max_depth_mm=max_depth_mm)
+        self.max_tilt_step = float(np.deg2rad(max_tilt_step_deg))
+        self.max_tilt = float(np.deg2rad(max_tilt_deg))
+        self.max_depth = float(max_depth_mm) * 1e-3
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self._declare_observations(gym.spaces.Box(0, 255, (1, image_size, image_size), np.uint8), feature_space)
+        self.dt = 1.0 / CONTROL_HZ
+        self._loop = MultiRateLoop()
+
+    def _declare_observations(self, image_space: gym.spaces.Box, feature_space: gym.spaces.Box) -> None:
+        """Set ``observation_space`` for the env's ``obs_mode`` from its image and feature spaces."""
+        if self.obs_mode is ObsMode.IMAGE:
+            self.observation_space: gym.Space[Any] = image_space
+        elif self.obs_mode is ObsMode.FEATURES:
+            self.observation_space = feature_space
+        else:
+            self.observation_space = gym.spaces.Dict({"image": image_space, "features": feature_space})
+
+    def _compose_observation(self, image: NDArray[np.uint8], features: Any) -> Any:
+        """The observation for ``obs_mode``: the image (copied, 1×H×W), ``features()`` (called only when
+        needed), or both."""
+        img = image[None].copy()
+        if self.obs_mode is ObsMode.IMAGE:
+            return img
+        f = features()
+        if self.obs_mode is ObsMode.FEATURES:
+            return f
+        return {"image": img, "features": f}
 
     def _end_info(self) -> dict[str, Any]:
         """Extra ``info`` of the episode's last step (e.g. a final coverage); none by default."""
@@ -387,6 +440,11 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
         info["actions_clipped_total"] = self._clipped_total
         info["subject"] = self.subject_id
         return obs, book.total, terminated, truncated and not terminated, info
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        """Names of the ``features`` observation's entries, in order."""
+        return tuple(self.features.names) if self.features is not None else ()
 
     @classmethod
     def baseline_names(cls) -> list[str]:

@@ -82,7 +82,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
@@ -92,7 +91,7 @@ from rus_gym.control.isc import MU0_GATE
 from rus_gym.envs.base import ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
-from rus_gym.envs.scan import CONTROL_HZ, MultiRateLoop, PathFollower, ProbeCommand
+from rus_gym.envs.scan import PathFollower, ProbeCommand
 from rus_gym.envs.sensing import ProbeReading
 from rus_gym.errors import check_choice
 
@@ -199,6 +198,7 @@ class CardiacEnv(RusEnv):
         Baseline("random", "uniform random actions", (), random=True),
     )
     law_components: ClassVar[Mapping[str, int]] = {"law_steer": 0, "law_depth": 2}
+    features: ClassVar[FeatureTable] = FEATURES
 
     def __init__(
         self,
@@ -228,42 +228,18 @@ class CardiacEnv(RusEnv):
                          render_mode=render_mode, force_abort=force_abort, contact_loss_s=contact_loss_s,
                          task_cache_size=task_cache_size)
         self.paths_mode = check_choice("paths", paths, ["one", "all"])
-        for name, v in {"scan_speed": scan_speed, "f_ref": f_ref, "max_tilt_step_deg": max_tilt_step_deg,
-                        "max_tilt_deg": max_tilt_deg, "max_depth_mm": max_depth_mm}.items():
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name}={v!r}; allowed: a positive finite number")
-        for name, v in {"w_quality": w_quality, "w_visibility": w_visibility, "w_centring": w_centring,
-                        "w_force": w_force, "w_action": w_action, "w_jerk": w_jerk}.items():
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name}={v!r}; allowed: a finite weight >= 0")
+        self._positive(scan_speed=scan_speed, f_ref=f_ref)
+        self.w = self._weights(w_quality=w_quality, w_visibility=w_visibility, w_centring=w_centring,
+                               w_force=w_force, w_action=w_action, w_jerk=w_jerk)
         if not (np.isfinite(isc_gain) and isc_gain >= 0):
             raise ValueError(f"isc_gain={isc_gain!r}; allowed: a finite gain >= 0 (K of Tang Eq. 15)")
         self.isc_gain = float(isc_gain)
         self.scan_speed = float(scan_speed)
         self.f_ref = float(f_ref)
-        self.max_tilt_step = float(np.deg2rad(max_tilt_step_deg))
-        self.max_tilt = float(np.deg2rad(max_tilt_deg))
-        self.max_depth = float(max_depth_mm) * 1e-3
-        self.w = {"quality": w_quality, "visibility": w_visibility, "centring": w_centring,
-                  "force": w_force, "action": w_action, "jerk": w_jerk}
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
-        image_space = gym.spaces.Box(0, 255, (1, 128, 128), np.uint8)
-        feat_space = FEATURES.space()
-        if self.obs_mode is ObsMode.IMAGE:
-            self.observation_space: gym.Space[Any] = image_space
-        elif self.obs_mode is ObsMode.FEATURES:
-            self.observation_space = feat_space
-        else:
-            self.observation_space = gym.spaces.Dict({"image": image_space, "features": feat_space})
-        self.dt = 1.0 / CONTROL_HZ
-        self._loop = MultiRateLoop()
+        self._setup_probe_scan(max_tilt_step_deg, max_tilt_deg, max_depth_mm, FEATURES.space())
 
     # ------------------------------------------------------------------------------------------------------
     # per-subject task
-    @property
-    def feature_names(self) -> tuple[str, ...]:
-        return FEATURE_NAMES
-
     def _build_task(self, subject_id: int) -> CardiacTask:
         from rus_gym.anatomy import make_subject
         from rus_gym.envs.plans.tang import cached_probe_paths
@@ -418,13 +394,7 @@ class CardiacEnv(RusEnv):
         return info
 
     def _observe(self) -> Any:
-        img = self._frame.bmode[None].copy()
-        if self.obs_mode is ObsMode.IMAGE:
-            return img
-        f = FEATURES.vector(self)
-        if self.obs_mode is ObsMode.FEATURES:
-            return f
-        return {"image": img, "features": f}
+        return self._compose_observation(self._frame.bmode, lambda: FEATURES.vector(self))
 
     def body_surface_points(self, step: int = 4) -> NDArray[np.float64]:
         """World points (N×3) of the subject's skin around the scan path(s) (for reports' 3D path plots)."""

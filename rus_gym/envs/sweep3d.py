@@ -63,14 +63,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
 from rus_gym.envs.base import ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
-from rus_gym.envs.scan import CONTROL_HZ, MultiRateLoop, PathFollower, ProbeCommand, clip_scalar
+from rus_gym.envs.scan import PathFollower, ProbeCommand, clip_scalar
 from rus_gym.envs.sensing import ProbeReading
 
 N_COLUMN_BINS = 16
@@ -154,6 +153,7 @@ class SweepEnv(RusEnv):
         Baseline("random", "uniform random actions", (), random=True),
     )
     law_components: ClassVar[Mapping[str, int]] = {"law_steer": 0, "law_depth": 2}
+    features: ClassVar[FeatureTable] = FEATURES
 
     def __init__(
         self,
@@ -178,34 +178,10 @@ class SweepEnv(RusEnv):
     ):
         super().__init__(subjects=subjects, obs_mode=obs_mode, action_mode=action_mode, render_mode=render_mode,
                          force_abort=force_abort, contact_loss_s=contact_loss_s, task_cache_size=task_cache_size)
-        for name, v in {"scan_speed": scan_speed, "f_target": f_target, "f_band": f_band,
-                        "max_tilt_step_deg": max_tilt_step_deg, "max_tilt_deg": max_tilt_deg,
-                        "max_depth_mm": max_depth_mm}.items():
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name}={v!r}; allowed: a positive finite number")
-        for name, v in {"w_coverage": w_coverage, "w_coupling": w_coupling, "w_force": w_force,
-                        "w_action": w_action}.items():
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name}={v!r}; allowed: a finite weight >= 0")
+        self._positive(scan_speed=scan_speed, f_target=f_target, f_band=f_band)
+        self.w = self._weights(w_coverage=w_coverage, w_coupling=w_coupling, w_force=w_force, w_action=w_action)
         self.scan_speed, self.f_target, self.f_band = float(scan_speed), float(f_target), float(f_band)
-        self.max_tilt_step = float(np.deg2rad(max_tilt_step_deg))
-        self.max_tilt = float(np.deg2rad(max_tilt_deg))
-        self.max_depth = float(max_depth_mm) * 1e-3
-        self.w = {"coverage": w_coverage, "coupling": w_coupling, "force": w_force, "action": w_action}
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
-        image_space = gym.spaces.Box(0, 255, (1, 128, 128), np.uint8)
-        if self.obs_mode is ObsMode.IMAGE:
-            self.observation_space: gym.Space[Any] = image_space
-        elif self.obs_mode is ObsMode.FEATURES:
-            self.observation_space = FEATURES.space()
-        else:
-            self.observation_space = gym.spaces.Dict({"image": image_space, "features": FEATURES.space()})
-        self.dt = 1.0 / CONTROL_HZ
-        self._loop = MultiRateLoop()
-
-    @property
-    def feature_names(self) -> tuple[str, ...]:
-        return FEATURE_NAMES
+        self._setup_probe_scan(max_tilt_step_deg, max_tilt_deg, max_depth_mm, FEATURES.space())
 
     # ------------------------------------------------------------------------------------------------------
     def _build_task(self, subject_id: int) -> SweepTask:
@@ -359,13 +335,7 @@ class SweepEnv(RusEnv):
         }
 
     def _observe(self) -> Any:
-        img = self._frame.bmode[None].copy()
-        if self.obs_mode is ObsMode.IMAGE:
-            return img
-        f = FEATURES.vector(self)
-        if self.obs_mode is ObsMode.FEATURES:
-            return f
-        return {"image": img, "features": f}
+        return self._compose_observation(self._frame.bmode, lambda: FEATURES.vector(self))
 
     def tracked_frames(self) -> Any:
         """The episode's B-scans with the world poses of their image planes, for

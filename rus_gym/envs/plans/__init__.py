@@ -12,14 +12,38 @@ Planners: :mod:`rus_gym.envs.plans.tang` (Tang et al. 2024, RusCardiac-v0).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["cached_paths"]
+__all__ = ["cached_paths", "plan_key"]
 
 Paths = list[NDArray[np.float64]]
 _MEMO: dict[tuple[str, int, str], Paths] = {}
+
+
+def plan_key(version: str, subject_id: int, scene: Any, camera: Any, **settings: Any) -> str:
+    """The cache key of a plan: the planner's ``version`` and the plan's inputs — the subject's body (its
+    anatomy cache key: parameters and geometry version), where the scene puts it and with which robot, the
+    camera (preset, skin tone, intrinsics, depth noise) and the planner's ``settings``."""
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    from rus_gym.anatomy import draw_params
+    from rus_gym.anatomy.cache import cache_key
+
+    payload = {
+        "version": version,
+        "subject": cache_key("human", draw_params(subject_id).as_dict()),
+        "T_world_body": np.round(scene.T_world_body, 9).tolist(),
+        "robot": scene.robot.name,
+        "camera": {"preset": camera.preset, "skin_tone": camera.skin_tone, "intrinsics": asdict(camera.K),
+                   "noise": asdict(camera.noise)},
+        **settings,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 
 def cached_paths(kind: str, subject_id: int, key: str, plan: Callable[[], Paths]) -> Paths:

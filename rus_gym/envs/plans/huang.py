@@ -21,10 +21,6 @@ is parked out of the camera's view while it captures.
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import asdict
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -131,20 +127,11 @@ def plan_sweep(scene: Scene, forearm: LabelVolume, rng: np.random.Generator,
 
 
 def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None) -> str:
-    """:data:`PLAN_VERSION` and the plan's inputs: the subject's body, its placement, robot and camera."""
-    from rus_gym.anatomy import draw_params
-    from rus_gym.anatomy.cache import cache_key
+    """:func:`rus_gym.envs.plans.plan_key` with :data:`PLAN_VERSION` and this planner's settings."""
+    from rus_gym.envs.plans import plan_key as key
 
-    cam = camera or RGBDCamera(preset="kinect")
-    payload = {
-        "version": PLAN_VERSION,
-        "subject": cache_key("human", draw_params(subject_id).as_dict()),
-        "T_world_body": np.round(scene.T_world_body, 9).tolist(),
-        "robot": scene.robot.name,
-        "camera": {"preset": cam.preset, "intrinsics": asdict(cam.K), "noise": asdict(cam.noise)},
-        "settings": [CAMERA_HEIGHT, PROBE_WIDTH, SMOOTH, SPACING],
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:24]
+    return key(PLAN_VERSION, subject_id, scene, camera or RGBDCamera(preset="kinect"),
+               settings=[CAMERA_HEIGHT, PROBE_WIDTH, SMOOTH, SPACING])
 
 
 def cached_sweep(subject_id: int, scene: Scene, forearm: LabelVolume) -> NDArray[np.float64]:

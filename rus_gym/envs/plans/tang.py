@@ -21,8 +21,6 @@ default: its 59° vertical field sees shoulders and hips at Tang's 670 mm, the K
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -227,27 +225,15 @@ PLAN_VERSION = "tang-plan-3"
 
 def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None,
              params: PlanParams | None = None) -> str:
-    """Cache key of a subject's plan: :data:`PLAN_VERSION` and the plan's inputs — the subject's body (its
-    anatomy cache key: parameters and geometry version), where the scene puts it and with which robot, the
-    camera (preset, intrinsics, depth noise), the planner's settings and the views."""
+    """Cache key of a subject's plan (:func:`rus_gym.envs.plans.plan_key`): :data:`PLAN_VERSION`, the subject,
+    scene and camera, the planner's settings and the views."""
     from dataclasses import asdict
 
-    from rus_gym.anatomy import draw_params
-    from rus_gym.anatomy.cache import cache_key
+    from rus_gym.envs.plans import plan_key as key
 
-    cam = camera or RGBDCamera(preset="azure_kinect")
-    payload = {
-        "version": PLAN_VERSION,
-        "subject": cache_key("human", draw_params(subject_id).as_dict()),
-        "T_world_body": np.round(scene.T_world_body, 9).tolist(),
-        "robot": scene.robot.name,
-        "camera": {"preset": cam.preset, "skin_tone": cam.skin_tone, "intrinsics": asdict(cam.K),
-                   "noise": asdict(cam.noise)},
-        "params": asdict(params if params is not None else default_plan_params()),
-        "views": [PLAN_VIEWS, PLAN_VIEW_TILT],
-    }
-    text = json.dumps(payload, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
+    return key(PLAN_VERSION, subject_id, scene, camera or RGBDCamera(preset="azure_kinect"),
+               params=asdict(params if params is not None else default_plan_params()),
+               views=[PLAN_VIEWS, PLAN_VIEW_TILT])
 
 
 def cached_probe_paths(subject_id: int, scene: Scene) -> list[NDArray[np.float64]]:
