@@ -5,9 +5,9 @@ Steps (001_42faa4cbf2bf5233.txt, II-A to II-D, with :mod:`rus_gym.pipeline.huang
 1. one RGB-D capture with the Kinect preset (f ≈ 525 px) from a pose 0.6 m above the middle of the left
    forearm, looking down, the image x axis along the forearm (elbow → wrist) — Huang's camera looks down at
    the scanned part from a fixed bracket;
-2. the scan range: skin pixels by the R > G > B rule *and* inside the footprint of the forearm's label volume.
-   Huang's camera sees the phantom or forearm alone; ours also sees the torso, so the range is restricted to
-   the scanned part (a named departure);
+2. the scan range: skin pixels by the R > G > B rule *and* with forearm tissue under them. Huang's camera sees
+   the phantom or forearm alone; ours also sees the torso, so the range is restricted to the scanned part (a
+   named departure), then cleaned to one region (closing, largest component, no sliver rows: :func:`_clean_range`);
 3. the single-sweep rule with the probe width in pixels at the surface's depth (the forearm is narrower than
    2w, so the path is the range's midline, along the forearm), shortened by half a probe width at each end;
 4. the path pixels and the range are lifted to world points with the depth image; the probe poses come from
@@ -34,7 +34,7 @@ from rus_gym.world.scene import Scene
 
 __all__ = ["PLAN_VERSION", "cached_sweep", "plan_key", "plan_sweep"]
 
-PLAN_VERSION = "huang-plan-1"
+PLAN_VERSION = "huang-plan-3"
 """Bump with any change of the planning stage that changes its output."""
 CAMERA_HEIGHT = 0.6
 """Camera height above the forearm (m): the Kinect's 0.5 m near range plus a margin."""
@@ -45,6 +45,8 @@ SMOOTH = 25
 SPACING = 0.001
 """Arc-length spacing of the planned poses (m)."""
 ELBOW, WRIST = 7, 9
+CLOSING_PX = 5
+"""Closing kernel of the scan range (px; about 6 mm at the camera's distance): fills depth dropouts."""
 """COCO indices of the left elbow and wrist."""
 
 
@@ -58,6 +60,24 @@ def camera_pose(scene: Scene) -> NDArray[np.float64]:
     z = -up
     y = np.cross(z, x)
     return transform(np.stack([x, y, z], axis=1), 0.5 * (a + b) + up * CAMERA_HEIGHT)
+
+
+def _clean_range(mask: NDArray[np.bool_], kernel: int = CLOSING_PX, min_row_share: float = 0.25) -> NDArray[np.bool_]:
+    """The scan range as one clean region (Huang's "segmented contours", Fig. 5b): a morphological closing fills
+    the depth camera's dropouts, the largest connected component is kept, and rows holding less than
+    ``min_row_share`` of the fullest row are dropped — thin slivers (the upper arm's rim at the elbow) would
+    otherwise stretch the range's extent L and move the sweep rule's row off the forearm."""
+    import cv2
+
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kernel, kernel))
+    closed = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, k)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
+    if n <= 1:
+        return closed.astype(bool)
+    region = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    counts = region.sum(axis=1)
+    region[counts < min_row_share * counts.max()] = False
+    return np.asarray(region)
 
 
 def _smooth(a: NDArray[np.float64], k: int) -> NDArray[np.float64]:
@@ -104,7 +124,7 @@ def plan_sweep(scene: Scene, forearm: LabelVolume, rng: np.random.Generator,
     inside = forearm.sample(pb - scene.T_body_world[:3, :3] @ (scene.T_world_body[:3, 2] * 0.003)) != 0
     roi = np.zeros(depth.shape, bool)
     roi[rows[inside], cols[inside]] = True
-    mask = skin_mask(rgb, depth) & roi
+    mask = _clean_range(skin_mask(rgb, depth) & roi)
     if mask.sum() < 100:
         raise DegenerateInputError(f"the scan range holds {int(mask.sum())} pixels; allowed: a forearm in view")
     z_mean = float(depth[mask].mean())
@@ -131,7 +151,7 @@ def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None) ->
     from rus_gym.envs.plans import plan_key as key
 
     return key(PLAN_VERSION, subject_id, scene, camera or RGBDCamera(preset="kinect"),
-               settings=[CAMERA_HEIGHT, PROBE_WIDTH, SMOOTH, SPACING])
+               settings=[CAMERA_HEIGHT, PROBE_WIDTH, SMOOTH, SPACING, CLOSING_PX])
 
 
 def cached_sweep(subject_id: int, scene: Scene, forearm: LabelVolume) -> NDArray[np.float64]:
