@@ -32,8 +32,8 @@ frame in 16 bins, and the target coverage so far); ``"dict"``: both.
 ``r = Σ_k r_k``, each in ``info["reward_<k>"]``:
 
 * ``coverage = w_coverage · n_new / n_ref`` — target voxels (1 mm, body frame) newly imaged by this frame,
-  coupled and unshadowed (ground-truth labels), per ``n_ref`` = the voxels one fully coupled frame step of the
-  probe adds across a 1 cm deep target;
+  coupled and unshadowed (ground-truth labels), per ``n_ref`` = one layer of voxels across the face and 1 cm
+  deep (what a fully coupled frame adds per voxel of advance over a 1 cm deep target);
 * ``coupling = w_coupling · c̄`` — the frame's mean scanline coupling;
 * ``force = −w_force · k/2`` — ``k`` of the two edge sensors outside Huang's working range [1, 8] N;
 * ``action = −w_action · ‖a‖²/3``.
@@ -43,8 +43,9 @@ The probe on the sweep's first pose, pressed by the indentation of 5 N on the wh
 (:data:`INITIAL_FORCE`).
 
 ## Episode End
-Termination: either edge force (or the total contact force) above ``force_abort`` (15 N), or contact lost for
-longer than ``contact_loss_s``. Truncation: the end of the sweep.
+Termination: the total contact force (which bounds each edge force) above ``force_abort`` (15 N), or contact
+lost for longer than ``contact_loss_s``. Truncation: the end of the sweep. The last step's ``info`` carries
+``final_coverage``.
 
 ## Arguments
 ``subjects``, ``obs_mode``, ``action_mode``, ``scan_speed`` (m/s, 0.005), ``f_target`` (N, 1.5), ``f_band``
