@@ -11,6 +11,7 @@ import rus_gym
 from rus_gym.bench import Result, median_time, register
 
 _CARDIAC = "RusCardiac-v0"
+_SWEEP = "RusSweep3D-v0"
 
 
 def _subject() -> int:
@@ -30,14 +31,25 @@ def _steps_per_s(env: gym.Env, n: int) -> float:
     return n / (time.perf_counter() - t0)
 
 
-@register(f"env.{_CARDIAC}.steps_per_s", unit="1/s")
-def cardiac_steps_per_s() -> Result:
+def _rate(env_id: str) -> Result:
     """Env steps per second in one process, image observations, random residual actions (median of 5)."""
-    env = gym.make(_CARDIAC, subjects=[_subject()], obs_mode="image")
+    env = gym.make(env_id, subjects=[_subject()], obs_mode="image")
     _steps_per_s(env, 50)  # warm-up: subject, plan, compiled kernels
     rates = [_steps_per_s(env, 300) for _ in range(5)]
     env.close()
     return Result(float(np.median(rates)), extra={"min": float(np.min(rates)), "max": float(np.max(rates))})
+
+
+@register(f"env.{_CARDIAC}.steps_per_s", unit="1/s")
+def cardiac_steps_per_s() -> Result:
+    """RusCardiac-v0 steps per second (see :func:`_rate`); target ≥ 500."""
+    return _rate(_CARDIAC)
+
+
+@register(f"env.{_SWEEP}.steps_per_s", unit="1/s")
+def sweep_steps_per_s() -> Result:
+    """RusSweep3D-v0 steps per second (see :func:`_rate`); target ≥ 500 (issue #15)."""
+    return _rate(_SWEEP)
 
 
 @register(f"env.{_CARDIAC}.reset_s", unit="s")
@@ -76,4 +88,4 @@ def cardiac_async_speedup() -> Result:
     return Result(two / one, extra={"steps_per_s_1": one, "steps_per_s_2": two})
 
 
-assert _CARDIAC in {s["id"] for s in rus_gym.ENVIRONMENTS}
+assert {_CARDIAC, _SWEEP} <= {s["id"] for s in rus_gym.ENVIRONMENTS}
