@@ -227,6 +227,7 @@ class SweepEnv(RusEnv):
         self._law_theta = 0.0
         self._d0 = INITIAL_FORCE / task.scene.tissue_stiffness
         self._filled = np.zeros(task.grid_shape, bool)
+        self._n_filled = 0
         self._n_target = max(int(task.target_voxels.sum()), 1)
         self._frames: list[NDArray[np.uint8]] = []
         self._poses: list[NDArray[np.float64]] = []
@@ -279,14 +280,16 @@ class SweepEnv(RusEnv):
         idx = idx[ok]
         if idx.size == 0:
             return 0
-        flat = np.unique(np.asarray(np.ravel_multi_index(tuple(idx.T), task.grid_shape)))
+        flat = np.asarray(np.ravel_multi_index(tuple(idx.T), task.grid_shape))
         filled = self._filled.reshape(-1)
-        new = flat[~filled[flat] & task.target_voxels.reshape(-1)[flat]]
+        # unique only among the candidates: most pixels fall in voxels filled before
+        new = np.unique(flat[~filled[flat] & task.target_voxels.reshape(-1)[flat]])
         filled[new] = True
+        self._n_filled += int(new.size)
         return int(new.size)
 
     def _coverage_fraction(self) -> float:
-        return float(self._filled.sum() / self._n_target)
+        return float(self._n_filled / self._n_target)
 
     def _step_task(self, action: NDArray[np.float64], book: RewardBook) -> dict[str, Any]:
         task: SweepTask = self.task

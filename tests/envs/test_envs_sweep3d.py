@@ -85,6 +85,8 @@ def test_tracked_frames_place_the_pixels_where_the_simulator_imaged_them(episode
     T = frames.T_ref_image[-1]
     got = (np.c_[cols * s, rows * s, np.zeros(3)] @ T[:3, :3].T) + T[:3, 3]
     np.testing.assert_allclose(got, expected, atol=1e-9)
+    # the running count of imaged target voxels is the grid's
+    assert base._n_filled == int(base._filled.sum()) and infos[-1]["final_coverage"] == base._coverage_fraction()
     grid = VoxelGrid.around(frames, 0.001)
     vol = reconstruct_pnn(frames, grid)
     assert empty_fraction(vol) < 0.9
