@@ -22,7 +22,9 @@ Two methods, both numba-compiled loops over voxels or pixels, single-threaded:
   binned into the voxel it falls in (mean of the pixels per voxel), then ``fill_passes`` rounds of hole filling
   give each empty voxel the mean of its filled 26-neighbours.
 
-Empty voxels are NaN in the returned volume (:func:`empty_fraction` counts them inside a mask).
+Empty voxels are NaN in the returned volume. Metrics of a reconstruction against ground truth (Huang's Fig. 12
+and the issue's list): :func:`empty_fraction` inside the target, :func:`dice` of the thresholded target and
+:func:`intensity_rmse` against a noise-free reference sweep.
 :func:`reconstruct_bezier_numpy` is the same Bezier method in plain vectorised numpy, the reference the
 benchmark measures the compiled one against.
 """
@@ -42,7 +44,9 @@ from rus_gym.errors import CorruptFileError, DegenerateInputError
 __all__ = [
     "TrackedFrames",
     "VoxelGrid",
+    "dice",
     "empty_fraction",
+    "intensity_rmse",
     "reconstruct",
     "reconstruct_bezier",
     "reconstruct_bezier_numpy",
@@ -417,6 +421,30 @@ def empty_fraction(volume: ArrayLike, mask: ArrayLike | None = None) -> float:
         raise ValueError(f"mask shape {m.shape} does not match the volume's {v.shape}")
     n = int(m.sum())
     return float(np.isnan(v[m]).sum() / n) if n else float("nan")
+
+
+def dice(a: ArrayLike, b: ArrayLike) -> float:
+    """Dice overlap ``2|A ∩ B| / (|A| + |B|)`` of two masks of the same shape (1 for two empty masks)."""
+    x, y = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if x.shape != y.shape:
+        raise ValueError(f"masks of shapes {x.shape} and {y.shape}; allowed: the same shape")
+    total = int(x.sum()) + int(y.sum())
+    return 1.0 if total == 0 else float(2 * np.logical_and(x, y).sum() / total)
+
+
+def intensity_rmse(volume: ArrayLike, reference: ArrayLike, mask: ArrayLike | None = None) -> float:
+    """RMS grey-value difference of a reconstruction from a reference (e.g. a noise-free sweep's), over the
+    voxels both filled (and inside ``mask``); NaN when there are none."""
+    v, r = np.asarray(volume, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    if v.shape != r.shape:
+        raise ValueError(f"volume {v.shape} and reference {r.shape}; allowed: the same shape")
+    ok = ~np.isnan(v) & ~np.isnan(r)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != v.shape:
+            raise ValueError(f"mask shape {m.shape} does not match the volume's {v.shape}")
+        ok &= m
+    return float(np.sqrt(np.mean((v[ok] - r[ok]) ** 2))) if ok.any() else float("nan")
 
 
 def save_nifti(path: str | os.PathLike[str], volume: ArrayLike, grid: VoxelGrid) -> Path:

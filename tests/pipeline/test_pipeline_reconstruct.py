@@ -146,3 +146,26 @@ def test_frames_file_round_trip_corrupt_files_and_the_cli(tmp_path, capsys):
     assert not (tmp_path / "x.nii.gz").exists() and not (tmp_path / "y.nii.gz").exists()
     with pytest.raises(ValueError, match=r"a \.nii or \.nii\.gz path"):
         save_nifti(tmp_path / "v.npy", vol, grid)
+
+
+def test_volume_metrics():
+    from rus_gym.pipeline.reconstruct import dice, intensity_rmse
+
+    a = np.zeros((4, 4, 4), bool)
+    b = np.zeros((4, 4, 4), bool)
+    a[:2] = True
+    b[1:3] = True
+    assert dice(a, b) == pytest.approx(0.5) and dice(a, a) == 1.0 and dice(a & False, b & False) == 1.0
+    v = np.full((4, 4, 4), 2.0)
+    ref = np.full((4, 4, 4), 1.0)
+    v[0] = np.nan
+    assert intensity_rmse(v, ref) == pytest.approx(1.0)
+    assert np.isnan(intensity_rmse(v, ref, mask=np.zeros((4, 4, 4), bool)))
+    with pytest.raises(ValueError, match="same shape"):
+        dice(a, b[:2])
+    # a Bezier reconstruction of a smooth field against the field itself (the noise-free reference)
+    fr = synthetic_sweep(_smooth, n_frames=21, size=(30, 30), spacing=0.001, length=0.020)
+    g = _inner_grid(fr, 0.001)
+    truth = _smooth(_centres(g)).reshape(g.shape)
+    assert intensity_rmse(reconstruct_bezier(fr, g), truth) < 0.01
+    assert dice(reconstruct_bezier(fr, g) > 0.5, truth > 0.5) > 0.95
