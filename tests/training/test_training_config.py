@@ -285,3 +285,14 @@ def test_env_kwargs_keys_are_checked_against_the_constructor() -> None:
         check_env_kwargs("TrainingSubjectEnv-v0", {"obs_mod": "dict"})
     with pytest.raises(UnknownNameError, match="'gravity' is not known"):
         check_env_kwargs("Pendulum-v1", {"gravity": 1.0})
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_every_registered_env_has_hyperparameters_for_every_obs_mode(algo) -> None:
+    """Adding an env to rus_gym.ENVIRONMENTS without hyperparameters would make `training.train --env` fail."""
+    import rus_gym
+
+    for spec in rus_gym.ENVIRONMENTS:
+        for mode in ("features", "dict", "image"):
+            hp = load_hyperparams(algo, spec["id"], mode)
+            assert hp.policy in ("MlpPolicy", "MultiInputPolicy", "CnnPolicy")

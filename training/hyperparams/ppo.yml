@@ -16,7 +16,7 @@ Pendulum-v1:            # rl-baselines3-zoo's tuned entry
   use_sde: true
   sde_sample_freq: 4
 
-RusCardiac-v0:
+RusCardiac-v0: &rus_scan   # shared by the suite's probe-scanning envs (same 3-D action, same observation modes)
   n_timesteps: 200000
   n_envs: 2
   policy: MlpPolicy
@@ -54,3 +54,7 @@ RusCardiac-v0:
         features_extractor_class: UltrasoundExtractor
         features_extractor_kwargs: {image_dim: 128}
         activation_fn: ReLU
+
+# Huang's sweep: the same action and observation modes as RusCardiac-v0; episodes are one sweep (~700 steps)
+RusSweep3D-v0:
+  <<: *rus_scan

@@ -8,7 +8,7 @@ Pendulum-v1:            # rl-baselines3-zoo's tuned entry, with smaller networks
   policy_kwargs:
     net_arch: [64, 64]
 
-RusCardiac-v0:
+RusCardiac-v0: &rus_scan   # shared by the suite's probe-scanning envs (same 3-D action, same observation modes)
   n_timesteps: 100000
   n_envs: 2
   policy: MlpPolicy
@@ -38,3 +38,7 @@ RusCardiac-v0:
       policy_kwargs:
         features_extractor_class: UltrasoundExtractor
         features_extractor_kwargs: {image_dim: 128}
+
+# Huang's sweep: the same action and observation modes as RusCardiac-v0; episodes are one sweep (~700 steps)
+RusSweep3D-v0:
+  <<: *rus_scan
