@@ -29,7 +29,8 @@ from typing import Any
 
 from rus_gym.errors import SubjectSetupError, check_choice
 
-__all__ = ["SubjectCheck", "check_subject", "check_subjects", "rus_env_ids", "sample_ids", "split_ids"]
+__all__ = ["SubjectCheck", "cache_summary", "check_subject", "check_subjects", "prune_cache", "rus_env_ids",
+           "sample_ids", "split_ids"]
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
@@ -100,8 +101,9 @@ def sample_ids(ids: Sequence[int], k: int | None) -> list[int]:
     return [ids[round(i * step)] for i in range(k)]
 
 
-def check_subject(env_id: str, subject: int) -> SubjectCheck:
-    """Build, plan and reset ``subject`` in ``env_id``; never raises for a failing subject."""
+def check_subject(env_id: str, subject: int, reset: bool = True) -> SubjectCheck:
+    """Build, plan and (with ``reset``) reset ``subject`` in ``env_id``; never raises for a failing subject.
+    Building and planning fill the disk cache, so a later reset onto the subject loads instead of builds."""
     import gymnasium as gym
 
     import rus_gym  # noqa: F401
@@ -126,10 +128,11 @@ def check_subject(env_id: str, subject: int) -> SubjectCheck:
             if paths is not None:
                 row.n_paths = len(paths)
                 row.n_poses = int(sum(len(p) for p in paths))
-            stage = "reset"
-            t0 = time.perf_counter()
-            env.reset(seed=0, options={"subject": int(subject)})
-            row.reset_s = time.perf_counter() - t0
+            if reset:
+                stage = "reset"
+                t0 = time.perf_counter()
+                env.reset(seed=0, options={"subject": int(subject)})
+                row.reset_s = time.perf_counter() - t0
         finally:
             env.close()
         row.ok = True
@@ -140,7 +143,7 @@ def check_subject(env_id: str, subject: int) -> SubjectCheck:
     return row
 
 
-def _check_job(job: tuple[str, int]) -> dict[str, Any]:
+def _check_job(job: tuple[str, int, bool]) -> dict[str, Any]:
     return asdict(check_subject(*job))
 
 
@@ -160,7 +163,8 @@ def _one_thread_per_worker() -> Iterator[None]:
 
 
 def check_subjects(
-    env_ids: Sequence[str], subjects: Sequence[int], *, workers: int | None = None, progress: bool = True
+    env_ids: Sequence[str], subjects: Sequence[int], *, workers: int | None = None, progress: bool = True,
+    reset: bool = True,
 ) -> list[SubjectCheck]:
     """:func:`check_subject` for every (env, subject), in ``workers`` processes (1: in this process).
 
@@ -168,11 +172,11 @@ def check_subjects(
     """
     from tqdm import tqdm
 
-    jobs = [(e, int(s)) for e in env_ids for s in subjects]
+    jobs = [(e, int(s), reset) for e in env_ids for s in subjects]
     n = workers if workers is not None else (os.cpu_count() or 1)
     if n < 1:
         raise ValueError(f"workers={workers!r} is invalid; allowed: an integer >= 1")
-    rows: dict[tuple[str, int], SubjectCheck] = {}
+    rows: dict[tuple[str, int, bool], SubjectCheck] = {}
     with tqdm(total=len(jobs), desc="check", unit="subject", disable=not progress) as bar:
         if n == 1 or len(jobs) <= 1:
             for job in jobs:
@@ -235,9 +239,11 @@ def run_check(
     workers: int | None = None,
     out: str | Path | None = None,
     progress: bool = True,
+    reset: bool = True,
 ) -> dict[str, Any]:
     """Check ``split`` (or the explicit ``subjects``) for ``env_ids`` (default: every env of the suite that
-    plans per subject); write the summary to ``out`` when given; returns it."""
+    plans per subject); write the summary to ``out`` when given; returns it. ``reset=False`` only builds and
+    plans (``python -m rus_gym.anatomy build``: fill the cache before training)."""
     from rus_gym.envs.base import resolve_subjects
     from rus_gym.files import write_atomic
 
@@ -249,7 +255,7 @@ def run_check(
     ids = sample_ids(ids, sample)
     n = workers if workers is not None else (os.cpu_count() or 1)
     t0 = time.perf_counter()
-    rows = check_subjects(envs, ids, workers=n, progress=progress)
+    rows = check_subjects(envs, ids, workers=n, progress=progress, reset=reset)
     doc = summary(rows, split=split if not subjects else "explicit", workers=n, wall_s=time.perf_counter() - t0)
     if out is not None:
         write_atomic(out, json.dumps(doc, indent=1) + "\n")
@@ -271,3 +277,54 @@ def print_summary(doc: dict[str, Any], file: Any = None) -> None:
     for f in doc["failures"]:
         print(f"FAILED {f['env']} subject {f['subject']} ({f['stage']}): {f['error_type']}: {f['error']}",
               file=file)
+
+
+def cache_summary(root: str | Path | None = None) -> dict[str, Any]:
+    """What the disk cache holds: its root, and per kind (``anatomy`` subject volumes, ``plans`` per planner)
+    the number of entries and their size."""
+    from rus_gym.anatomy.cache import cache_dir
+
+    base = cache_dir(root)
+    kinds: dict[str, dict[str, float]] = {}
+    if base.is_dir():
+        for f in base.rglob("*"):
+            if not f.is_file():
+                continue
+            rel = f.relative_to(base).parts
+            kind = rel[0] if len(rel) > 1 else "(root)"
+            if kind == "plans":
+                kind = f"plans/{f.name.split('_', 1)[0]}"
+            k = kinds.setdefault(kind, {"files": 0, "bytes": 0})
+            k["files"] += 1
+            k["bytes"] += f.stat().st_size
+    return {"root": str(base), "kinds": kinds, "bytes": sum(k["bytes"] for k in kinds.values())}
+
+
+def prune_cache(kind: str = "all", older_than_days: float | None = None, root: str | Path | None = None,
+                dry_run: bool = False) -> tuple[int, int]:
+    """Delete cache files of ``kind`` (``all``, ``anatomy``, ``plans``) last used more than ``older_than_days``
+    ago (all of them when ``None``); returns (files, bytes) removed (or that would be, with ``dry_run``).
+    Removed entries are rebuilt on demand."""
+    from rus_gym.anatomy.cache import cache_dir
+
+    check_choice("kind", kind, ["all", "anatomy", "plans"])
+    if older_than_days is not None and not (older_than_days >= 0):
+        raise ValueError(f"older_than_days={older_than_days!r}; allowed: a number of days >= 0")
+    base = cache_dir(root)
+    targets = [base] if kind == "all" else [base / kind]
+    cutoff = None if older_than_days is None else time.time() - older_than_days * 86400.0
+    files = nbytes = 0
+    for t in targets:
+        if not t.is_dir():
+            continue
+        for f in sorted(t.rglob("*")):
+            if not f.is_file():
+                continue
+            st = f.stat()
+            if cutoff is not None and max(st.st_atime, st.st_mtime) > cutoff:
+                continue
+            files += 1
+            nbytes += st.st_size
+            if not dry_run:
+                f.unlink()
+    return files, nbytes

@@ -203,3 +203,28 @@ def test_planning_subject_1100_twice_gives_the_same_bytes(scene, tmp_path, monke
         (f,) = (tmp_path / f"cache{k}" / "plans").glob(f"tang_{TEST[0]}_*.npz")
         digests.append(f.read_bytes())
     assert TEST[0] == 1100 and digests[0] == digests[1]
+
+
+def test_build_fills_the_cache_without_resetting_and_cache_info_and_prune(tmp_path, monkeypatch, capsys):
+    from rus_gym.anatomy.__main__ import main
+    from rus_gym.envs.check import cache_summary, prune_cache
+
+    out = tmp_path / "b.json"
+    assert main(["build", "--env", "TestTinyRus-v0", "--subjects", str(TEST[0]), "--workers", "1", "--out",
+                 str(out), "--no-progress"]) == 0
+    row = json.loads(out.read_text())["subjects"][0]
+    assert row["ok"] and row["plan_s"] is not None and row["reset_s"] is None
+    # a cache of two kinds
+    monkeypatch.setenv("RUS_GYM_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "cache" / "plans").mkdir(parents=True)
+    (tmp_path / "cache" / "anatomy" / "k").mkdir(parents=True)
+    (tmp_path / "cache" / "plans" / "tang_1_abc.npz").write_bytes(b"x" * 100)
+    (tmp_path / "cache" / "anatomy" / "k" / "v.npz").write_bytes(b"y" * 50)
+    doc = cache_summary()
+    assert doc["kinds"]["plans/tang"] == {"files": 1, "bytes": 100} and doc["bytes"] == 150
+    assert main(["cache", "info"]) == 0 and "plans/tang" in capsys.readouterr().out
+    assert prune_cache("plans", older_than_days=1.0) == (0, 0)  # fresh: kept
+    assert prune_cache("plans", dry_run=True) == (1, 100) and cache_summary()["bytes"] == 150
+    assert prune_cache("plans") == (1, 100) and cache_summary()["bytes"] == 50
+    with pytest.raises(ValueError, match="older_than_days"):
+        prune_cache("all", older_than_days=-1)
