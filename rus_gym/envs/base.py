@@ -197,6 +197,10 @@ class Baseline:
     random: bool = False
 
 
+RANDOM_BASELINE = Baseline("random", "uniform random actions", (), random=True)
+"""The baseline every env offers beside its paper's laws."""
+
+
 @dataclass
 class TerminationRules:
     """The papers' safety limits as episode ends: force above ``force_abort`` (N) ends the episode

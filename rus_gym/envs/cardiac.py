@@ -88,10 +88,10 @@ from numpy.typing import NDArray
 from rus_gym.anatomy.tissues import label
 from rus_gym.control.coordination import coordinate
 from rus_gym.control.isc import MU0_GATE
-from rus_gym.envs.base import ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
+from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
-from rus_gym.envs.scan import PathFollower, ProbeCommand
+from rus_gym.envs.scan import PathFollower, ProbeCommand, place_probe
 from rus_gym.envs.sensing import ProbeReading
 from rus_gym.errors import check_choice
 
@@ -195,7 +195,7 @@ class CardiacEnv(RusEnv):
         Baseline("isc_admittance", "the paper's system: ISC + admittance (2.4.3)", ("law_steer", "law_depth")),
         Baseline("admittance", "ISC off: admittance force control only", ("law_depth",)),
         Baseline("none", "the visual plan alone: no ISC, no admittance", ()),
-        Baseline("random", "uniform random actions", (), random=True),
+        RANDOM_BASELINE,
     )
     law_components: ClassVar[Mapping[str, int]] = {"law_steer": 0, "law_depth": 2}
     features: ClassVar[FeatureTable] = FEATURES
@@ -267,17 +267,10 @@ class CardiacEnv(RusEnv):
     def _start_path(self) -> None:
         """Start the follower's current path: the probe placed on its first pose at the nominal indentation
         F_ref / k (Tang 2.4.3: admittance fixes the compensated position at the initial point), at rest."""
-        sc = self.task.scene
         self._cmd.reset()
         self._memory: list[tuple[float, float, float]] = []  # (μ0, tilt_in, tilt_out) of the last frames
         self._adm.reset()
-        T0 = self._cmd.pose(self._follower.pose(), self._d0)
-        sc.reset()
-        res = sc.set_probe_target(T0, max_iter=200)
-        sc.reset(q=res.q)
-        sc.set_probe_target(T0)
-        for _ in range(3):  # settle contact (not agent time)
-            sc.step_control_period()
+        place_probe(self.task.scene, self._cmd.pose(self._follower.pose(), self._d0))
 
     def _reset_task(self, options: dict[str, Any]) -> dict[str, Any]:
         from rus_gym.control.admittance import AdmittanceController

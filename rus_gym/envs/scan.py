@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from rus_gym.world.scene import Scene
 
 __all__ = ["CONTROL_HZ", "FORCE_CHUNKS", "FORCE_HZ", "IMAGE_HZ", "MultiRateLoop", "PathFollower", "ProbeCommand",
-           "clip_scalar", "path_length"]
+           "clip_scalar", "path_length", "place_probe"]
 
 CONTROL_HZ = 30.0
 """Robot target update rate (Tang section 3); one env step is one control period."""
@@ -180,3 +180,14 @@ class MultiRateLoop:
             scene.step_control_period(n_substeps=n)
             if on_force is not None:
                 on_force(scene.contact_force_normal(), n * scene.model.opt.timestep)
+
+
+def place_probe(scene: Scene, T_world_probe: FloatArray, settle_periods: int = 3) -> None:
+    """Start a path: the robot at rest with the probe on ``T_world_probe`` (IK from the home pose, physics reset
+    there), then ``settle_periods`` control periods to let the contact settle (not agent time)."""
+    scene.reset()
+    res = scene.set_probe_target(T_world_probe, max_iter=200)
+    scene.reset(q=res.q)
+    scene.set_probe_target(T_world_probe)
+    for _ in range(settle_periods):
+        scene.step_control_period()

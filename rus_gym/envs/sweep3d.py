@@ -67,10 +67,10 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from rus_gym.envs.base import ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
+from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
-from rus_gym.envs.scan import PathFollower, ProbeCommand, clip_scalar
+from rus_gym.envs.scan import PathFollower, ProbeCommand, clip_scalar, place_probe
 from rus_gym.envs.sensing import ProbeReading
 
 N_COLUMN_BINS = 16
@@ -151,7 +151,7 @@ class SweepEnv(RusEnv):
     baselines: ClassVar[tuple[Baseline, ...]] = (
         Baseline("two_sensor", "the paper's rule (II-E): both edge forces into the band", ("law_steer", "law_depth")),
         Baseline("rigid", "the planned poses without force feedback (the paper's comparison run)", ()),
-        Baseline("random", "uniform random actions", (), random=True),
+        RANDOM_BASELINE,
     )
     law_components: ClassVar[Mapping[str, int]] = {"law_steer": 0, "law_depth": 2}
     features: ClassVar[FeatureTable] = FEATURES
@@ -232,15 +232,7 @@ class SweepEnv(RusEnv):
         self._frames: list[NDArray[np.uint8]] = []
         self._poses: list[NDArray[np.float64]] = []
         self._history: list[tuple[float, float, float]] = []
-        sc = task.scene
-        T0 = self._cmd.pose(self._follower.pose(), self._d0)
-        sc.reset()
-        res = sc.set_probe_target(T0, max_iter=200)
-        sc.reset(q=res.q)
-        sc.set_probe_target(T0)
-        for _ in range(3):
-            sc.step_control_period()
-        self._new = 0
+        place_probe(task.scene, self._cmd.pose(self._follower.pose(), self._d0))
         self._sense()
         return self._info()
 
@@ -260,7 +252,8 @@ class SweepEnv(RusEnv):
         self._new = self._mark_coverage(T_body_probe)
         fl, fr_ = float(reading.edges[0]), float(reading.edges[1])  # type: ignore[index]
         cmd = two_sensor_adjustment(fl, fr_, self.f_target, self.f_band)
-        # Fig. 8: the integrator I(s) accumulates d; θ > 0 presses the left sensor, a rotation by −θ about y
+        # Fig. 8: the integrator I(s) accumulates d; θ > 0 presses the left sensor: a rotation by +θ about the
+        # probe's y, the tilt index 0 acts on
         self._law_depth = clip_scalar(self._law_depth + cmd.d, -self.max_depth, self.max_depth)
         self._law_theta = clip_scalar(cmd.theta, -self.max_tilt_step, self.max_tilt_step)
 
