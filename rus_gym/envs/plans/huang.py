@@ -28,7 +28,7 @@ from rus_gym.anatomy.volume import LabelVolume
 from rus_gym.envs.plans.tang import park_arm
 from rus_gym.errors import DegenerateInputError
 from rus_gym.geometry import transform
-from rus_gym.pipeline.huang import skin_mask, sweep_line, sweep_poses
+from rus_gym.pipeline.huang import kinect_deproject, skin_mask, sweep_line, sweep_poses
 from rus_gym.world.camera import RGBDCamera
 from rus_gym.world.scene import Scene
 
@@ -116,9 +116,10 @@ def plan_sweep(scene: Scene, forearm: LabelVolume, rng: np.random.Generator,
     T_cam = camera_pose(scene)
     depth, rgb = cam.capture(scene, T_cam, rng)
     K = cam.K
-    rows, cols = np.nonzero(depth > 0)
-    z = depth[rows, cols]
-    pc = np.stack([(cols - K.cx) * z / K.fx, (rows - K.cy) * z / K.fy, z], axis=1)
+    if K.fx != K.fy:
+        raise ValueError(f"camera fx={K.fx} != fy={K.fy}; allowed: square pixels (Eq. 1 has one focal length f)")
+    pc, _, px = kinect_deproject(depth, f=K.fx, centre=(K.cx, K.cy))  # Eq. 1
+    cols, rows = px[:, 0], px[:, 1]
     pw = pc @ T_cam[:3, :3].T + T_cam[:3, 3]
     pb = pw @ scene.T_body_world[:3, :3].T + scene.T_body_world[:3, 3]
     inside = forearm.sample(pb - scene.T_body_world[:3, :3] @ (scene.T_world_body[:3, 2] * 0.003)) != 0
@@ -129,8 +130,10 @@ def plan_sweep(scene: Scene, forearm: LabelVolume, rng: np.random.Generator,
         raise DegenerateInputError(f"the scan range holds {int(mask.sum())} pixels; allowed: a forearm in view")
     z_mean = float(depth[mask].mean())
     line = sweep_line(mask, probe_width_px=PROBE_WIDTH * K.fx / z_mean)
-    lin = {(int(c), int(r)): k for k, (c, r) in enumerate(zip(cols, rows))}
-    path_idx = [lin[(int(u), int(v))] for u, v in line.pixels if (int(u), int(v)) in lin]
+    point_of = np.full(depth.shape, -1, np.int64)  # pixel -> index of its point (−1: no depth)
+    point_of[rows, cols] = np.arange(len(rows))
+    path_idx = point_of[line.pixels[:, 1], line.pixels[:, 0]]
+    path_idx = path_idx[path_idx >= 0]
     cloud = pw[mask[rows, cols]]
     path = _smooth(pw[path_idx], SMOOTH)
     up = scene.T_world_body[:3, 2]
