@@ -15,7 +15,8 @@ Steps (section 2.2–2.3):
 3. :func:`rus_gym.pipeline.tang.plan_cardiac` on the world-frame clouds and keypoints.
 
 The camera is moved directly to each pose (the robot that carries it is not simulated during planning and
-is parked out of view; its reachability is the world's concern). The Azure Kinect preset is used by
+is parked out of view); only the poses of the adjustment's view search are checked against the arm's reach
+(:func:`camera_reachable`), the paper's own iteration is taken as reachable. The Azure Kinect preset is used by
 default: its 59° vertical field sees shoulders and hips at Tang's 670 mm, the Kinect v1's 49° does not.
 """
 
