@@ -9,6 +9,11 @@ Usage::
 From Python: :func:`run_compare` (same arguments; returns the path of ``report.html``) or
 :func:`evaluate` (no files; takes policy objects too, e.g. an agent being trained).
 
+A policy that names a baseline with env kwargs of its own (``Baseline.env_kwargs``, e.g. a fixed base
+placement) runs in envs built with those merged over ``--env-kwargs``; the baseline's value wins a key both
+set (a :class:`policies.baselines.BaselineEnvKwargsWarning` says so). ``policies[i].env_kwargs`` in
+results.json records the env kwargs each policy actually ran with (``env.kwargs``: the user's).
+
 Every policy runs ``--episodes`` episodes on every subject (reset seeds ``seed, seed + 1, …``), so that
 episodes pair across policies by ``(subject, seed)``. ``DIR`` receives
 
@@ -44,6 +49,7 @@ paths over it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import sys
@@ -88,6 +94,7 @@ from policies.normalize import NormalizedObsPolicy, with_obs_normalisation  # no
 from policies.registry import (  # noqa: F401  (re-exported: eval.compare is where plug-ins register policies)
     PolicyFactory,
     parse_policies,
+    policy_env_kwargs,
     policy_label,
     register_policy,
     resolve_policy,
@@ -204,11 +211,30 @@ def evaluate(
     baseline = check_choice("baseline", baseline if baseline is not None else next(iter(table)), list(table))
     seeds = episode_seeds(seed, episodes)
     subject_set = resolve_subjects(subjects, n_subjects)
-    with EnvFactory(env_id, subject_set, env_kwargs) as factory:
-        env0, _ = factory.env_for(None)
-        plan = EpisodePlan(factory.fixed_subjects(), seeds)
+    user_kwargs = dict(env_kwargs or {})
+    run_kwargs = {
+        name: policy_env_kwargs(p, env_id, user_kwargs, policy_factories, name=name) for name, p in table.items()
+    }
+    failed: dict[int | str, str] = {}  # shared by every factory: a subject that fails is skipped for all
+    with contextlib.ExitStack() as stack:
+        factories: list[EnvFactory] = []
+
+        def factory_for(kwargs: dict[str, Any]) -> EnvFactory:
+            for f in factories:
+                if f.user_kwargs == kwargs:
+                    return f
+            f = stack.enter_context(EnvFactory(env_id, subject_set, kwargs))
+            f.failed = failed
+            factories.append(f)
+            return f
+
+        policy_factory = {name: factory_for(kw) for name, kw in run_kwargs.items()}
+        first = policy_factory[next(iter(table))]
+        first.env_for(None)  # detects what the env takes (subjects, the subject option)
+        plan = EpisodePlan(first.fixed_subjects(), seeds)
         resolved = {
-            name: resolve_policy(p, env0, env_id, policy_factories, seed=seed) if isinstance(p, str) else p
+            name: resolve_policy(p, policy_factory[name].env_for(None)[0], env_id, policy_factories, seed=seed)
+            if isinstance(p, str) else p
             for name, p in table.items()
         }
         all_episodes: dict[str, list[Episode]] = {}
@@ -217,7 +243,7 @@ def evaluate(
             for name, policy in resolved.items():
                 bar.set_postfix_str(name)
                 all_episodes[name] = rollout(
-                    factory,
+                    policy_factory[name],
                     policy,
                     plan,
                     policy_name=name,
@@ -225,19 +251,22 @@ def evaluate(
                     max_steps=max_steps,
                     on_episode=lambda _ep: bar.update(1),
                 )
-        failed = dict(factory.failed)
+        # a subject found failing by a later policy (in envs of other kwargs) is dropped for every policy
+        all_episodes = {n: [ep for ep in eps if ep.subject is None or ep.subject not in failed]
+                        for n, eps in all_episodes.items()}
         if not any(all_episodes.values()):
             raise SubjectSetupError("(all)", RuntimeError(f"no subject of the evaluation could be set up: {failed}"))
-        surface = _body_surface(factory, plan)
+        surface = _body_surface(first, plan)
     results = build_results(
         env_id=env_id,
-        env_kwargs=dict(env_kwargs or {}),
+        env_kwargs=user_kwargs,
         subjects_arg=subjects,
         subjects=[s for s in plan.subjects if s is None or s not in failed],
-        failed_subjects=failed,
+        failed_subjects=dict(failed),
         seeds=seeds,
         seed=seed,
         specs={n: p if isinstance(p, str) else f"<{type(p).__name__} object>" for n, p in table.items()},
+        policy_env_kwargs=run_kwargs,
         baseline=baseline,
         episodes=all_episodes,
         n_resamples=n_resamples,

@@ -178,6 +178,15 @@ def _subjects_text(arg: str, subjects: Sequence[int | str | None], show: int = 1
     return listed if arg.replace(" ", "") == ",".join(ids) else f"{arg}: {listed}"
 
 
+
+def _policy_text(policy: dict[str, Any], env_kwargs: dict[str, Any]) -> str:
+    """``name (spec)``, with the env kwargs the policy ran with when they differ from the run's."""
+    text = f"{policy['name']} ({policy['spec']})"
+    own = policy.get("env_kwargs", env_kwargs)
+    if own != env_kwargs:
+        text += f" in envs with {json.dumps(own, sort_keys=True)}"
+    return text
+
 def _run_table(results: Mapping[str, Any]) -> rp.Table:
     env = results["env"]
     commit = results["commit"] or "unknown"
@@ -193,7 +202,7 @@ def _run_table(results: Mapping[str, Any]) -> rp.Table:
             if results.get("failed_subjects")
             else []
         ),
-        ["policies", ", ".join(f"{p['name']} ({p['spec']})" for p in results["policies"])],
+        ["policies", ", ".join(_policy_text(p, env["kwargs"]) for p in results["policies"])],
         ["baseline", results["baseline"]],
         ["commit", commit],
         ["created", results["created_utc"]],

@@ -27,8 +27,9 @@ from rus_gym.files import git_state
 __all__ = ["BOOTSTRAP_SEED", "SCHEMA_VERSION", "Declarations", "build_results", "metric_names", "metric_unit",
            "subject_label", "summarise"]
 
-SCHEMA_VERSION = 2
-"""2: ``failed_subjects``, ``key_metrics`` and ``better`` added."""
+SCHEMA_VERSION = 3
+"""2: ``failed_subjects``, ``key_metrics`` and ``better`` added; 3: ``policies[i].env_kwargs`` (the env kwargs
+each policy ran with: a baseline's own over the user's)."""
 BOOTSTRAP_SEED = 0
 _HEAD_METRICS: tuple[str, ...] = ("return", "length", "terminated", "truncated", "force_rmse")
 _FIXED_UNITS = {"length": "steps", "return": "", "terminated": "", "truncated": ""}
@@ -182,9 +183,11 @@ def build_results(
     episodes: Mapping[str, Sequence[Episode]],
     n_resamples: int = DEFAULT_RESAMPLES,
     failed_subjects: Mapping[int | str, str] | None = None,
+    policy_env_kwargs: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """The whole results.json document (strict JSON types). ``subjects`` are those evaluated;
-    ``failed_subjects`` (id → error) those that could not be set up."""
+    ``failed_subjects`` (id → error) those that could not be set up; ``policy_env_kwargs`` (name → kwargs) the
+    env kwargs each policy ran with (default: ``env_kwargs`` for all)."""
     import rus_gym
 
     spec = gym.spec(env_id)
@@ -207,7 +210,10 @@ def build_results(
         "seeds": list(seeds),
         **git_state(),
         "baseline": baseline,
-        "policies": [{"name": n, "spec": s} for n, s in specs.items()],
+        "policies": [
+            {"name": n, "spec": s, "env_kwargs": dict((policy_env_kwargs or {}).get(n, env_kwargs))}
+            for n, s in specs.items()
+        ],
         "bootstrap": {"n_resamples": n_resamples, "seed": BOOTSTRAP_SEED, "confidence": 0.95},
         "episodes": {
             # every metric in every episode; None where this episode did not report it

@@ -303,7 +303,8 @@ class EnvFactory:
     """Makes the env of an evaluation once per subject set, detecting what the env supports.
 
     ``subjects`` is a list of ids, a split name passed through to the env (when ids are unknown), or
-    ``None`` for envs without subjects. Detection, once: does the env take ``subjects=``; does its
+    ``None`` for envs without subjects. :meth:`for_policy` makes the factory of one policy spec (a baseline
+    that declares env kwargs of its own runs with them). Detection, once: does the env take ``subjects=``; does its
     ``reset`` take ``options={"subject": id}`` (else one env per subject with ``subjects=[id]``).
     """
 
@@ -317,6 +318,8 @@ class EnvFactory:
     ):
         self.env_id = env_id
         self.subjects = subjects
+        self.user_kwargs: dict[str, Any] = dict(env_kwargs or {})
+        """The env kwargs as given (``env_kwargs`` adds ``render_mode`` when frames are rendered)."""
         self.env_kwargs = dict(env_kwargs or {})
         if render and "render_mode" not in self.env_kwargs and _accepts_rgb_array(env_id):
             self.env_kwargs["render_mode"] = "rgb_array"
@@ -325,6 +328,25 @@ class EnvFactory:
         self._envs: dict[Any, gym.Env] = {}
         self.failed: dict[int | str, str] = {}
         """Subjects that could not be set up (id → error), found by :func:`rollout`; skipped from then on."""
+
+    @classmethod
+    def for_policy(
+        cls,
+        env_id: str,
+        subjects: Sequence[int | str] | str | None,
+        spec: Any,
+        env_kwargs: Mapping[str, Any] | None = None,
+        *,
+        render: bool = True,
+        policy_factories: Mapping[str, Any] | None = None,
+    ) -> EnvFactory:
+        """The factory of the envs policy ``spec`` runs in: ``env_kwargs`` with, for a spec naming one of the
+        env's baselines, that baseline's own ``env_kwargs`` merged over them (the baseline wins a shared key:
+        :func:`policies.registry.policy_env_kwargs`)."""
+        from policies.registry import policy_env_kwargs
+
+        kwargs = policy_env_kwargs(spec, env_id, env_kwargs, policy_factories)
+        return cls(env_id, subjects, kwargs, render=render)
 
     def _make(self, subjects: Sequence[int | str] | str | None) -> gym.Env:
         kwargs = dict(self.env_kwargs)

@@ -19,10 +19,17 @@ applies the ones it keeps, ``action[i] = law_i``; every other entry is 0. For Ru
 | ``admittance`` (ISC off) | off | on | (−law_steer, 0, 0) | (0, 0, law_depth) |
 | ``none`` (the visual plan alone) | off | off | (−law_steer, 0, −law_depth) | 0 |
 | ``random`` | — | — | uniform in [−1, 1]³ | uniform in [−1, 1]³ |
+
+A baseline may also need env constructor arguments (``Baseline.env_kwargs``, e.g. a fixed base placement):
+:func:`baseline_env_kwargs` reads them, :func:`merged_env_kwargs` puts them over the user's env kwargs (the
+baseline wins a shared key, with a :class:`BaselineEnvKwargsWarning`) and :func:`make_baseline_env` makes the
+env a baseline runs in. Evaluation (``eval.compare``, ``eval.paper``) builds a baseline's envs that way.
 """
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -31,7 +38,17 @@ from numpy.typing import NDArray
 
 from rus_gym.errors import UnknownNameError
 
-__all__ = ["BASELINES", "BaselinePolicy", "baseline_names", "make_baseline"]
+__all__ = [
+    "BASELINES",
+    "BaselineEnvKwargsWarning",
+    "BaselinePolicy",
+    "baseline_env_kwargs",
+    "baseline_names",
+    "env_class",
+    "make_baseline",
+    "make_baseline_env",
+    "merged_env_kwargs",
+]
 
 BASELINES = ("isc_admittance", "admittance", "none", "random")
 """RusCardiac-v0's baselines (each env declares its own: :func:`baseline_names`)."""
@@ -41,6 +58,59 @@ def baseline_names(env: gym.Env[Any, Any] | type) -> list[str]:
     """The baselines ``env`` (an env, or an env class) declares."""
     base = env if isinstance(env, type) else env.unwrapped
     return [b.name for b in getattr(base, "baselines", ())]
+
+
+class BaselineEnvKwargsWarning(UserWarning):
+    """A baseline's own env kwargs replaced a value the user gave for the same key."""
+
+
+def env_class(env_id: str) -> Any:
+    """The class (or creator) registered as ``env_id``, without making the env; ``None`` if it cannot be loaded."""
+    from gymnasium.envs.registration import load_env_creator
+
+    entry = gym.spec(env_id).entry_point
+    try:
+        return load_env_creator(entry) if isinstance(entry, str) else entry
+    except Exception:  # a broken entry point is reported by gym.make itself
+        return None
+
+
+def baseline_env_kwargs(env: gym.Env[Any, Any] | type | str, name: str) -> dict[str, Any]:
+    """The env kwargs the baseline ``name`` of ``env`` (an env, an env class or a registered id) declares
+    (``{}`` for a baseline without any, or for a name that is not one of the env's baselines)."""
+    if isinstance(env, str):
+        env = env_class(env)
+        if env is None:
+            return {}
+    base = env if isinstance(env, type) else getattr(env, "unwrapped", env)
+    for b in getattr(base, "baselines", ()):
+        if b.name == name:
+            return dict(getattr(b, "env_kwargs", {}) or {})
+    return {}
+
+
+def merged_env_kwargs(
+    user: Mapping[str, Any] | None, baseline: Mapping[str, Any], *, policy: str
+) -> dict[str, Any]:
+    """``baseline``'s env kwargs over the ``user``'s: the baseline's value wins a key both give (its law is
+    defined with it), with a :class:`BaselineEnvKwargsWarning` naming the key and both values when they differ."""
+    merged = dict(user or {})
+    for key, value in baseline.items():
+        if key in merged and merged[key] != value:
+            warnings.warn(
+                f"policy {policy!r} is a baseline that runs with {key}={value!r}; the env kwarg "
+                f"{key}={merged[key]!r} is replaced for this policy (the others keep it)",
+                BaselineEnvKwargsWarning,
+                stacklevel=3,
+            )
+        merged[key] = value
+    return merged
+
+
+def make_baseline_env(env_id: str, name: str, **env_kwargs: Any) -> gym.Env[Any, Any]:
+    """``gym.make(env_id, **kwargs)`` with the baseline ``name``'s own env kwargs merged over ``env_kwargs``
+    (:func:`merged_env_kwargs`): the env the baseline's law is meant to run in."""
+    return gym.make(env_id, **merged_env_kwargs(env_kwargs, baseline_env_kwargs(env_id, name), policy=name))
 
 
 class BaselinePolicy:

@@ -10,6 +10,10 @@ A spec is
 * a name registered with :func:`register_policy` (tests, plug-in modules given to ``--gym-packages``).
 
 Models trained with ``VecNormalize`` see normalised observations (:mod:`policies.normalize`).
+
+A baseline can declare env constructor arguments of its own (``Baseline.env_kwargs``):
+:func:`policy_env_kwargs` gives the env kwargs a spec's episodes run with — the baseline's over the user's
+(the baseline wins a key both set, with a warning) — so that evaluation builds that policy's envs with them.
 """
 
 from __future__ import annotations
@@ -20,13 +24,14 @@ from typing import Any
 
 from rus_gym.errors import UnknownNameError
 
-from .baselines import baseline_names
+from .baselines import baseline_env_kwargs, baseline_names, env_class, merged_env_kwargs
 from .normalize import with_obs_normalisation
 
 __all__ = [
     "PolicyFactory",
     "is_path_spec",
     "parse_policies",
+    "policy_env_kwargs",
     "policy_label",
     "register_policy",
     "resolve_policy",
@@ -106,6 +111,27 @@ def resolve_policy(
 
         return with_obs_normalisation(zoo.load_file(path, env_id, env=env))
     raise UnknownNameError("policies", spec, [*baselines, *sorted(table), "zoo:<algo>", "<path>.zip"])
+
+
+def policy_env_kwargs(
+    spec: Any,
+    env_id: str,
+    env_kwargs: Mapping[str, Any] | None = None,
+    factories: Mapping[str, PolicyFactory] | None = None,
+    *,
+    name: str | None = None,
+) -> dict[str, Any]:
+    """The env kwargs the episodes of policy ``spec`` run with: ``env_kwargs`` (the user's), with the env's
+    baseline's own ``env_kwargs`` merged over them when ``spec`` names one of ``env_id``'s baselines (the
+    baseline wins a shared key: :func:`policies.baselines.merged_env_kwargs`). A registered name (which
+    :func:`resolve_policy` looks up first), a model or a policy object runs with ``env_kwargs`` as given."""
+    user = dict(env_kwargs or {})
+    if not isinstance(spec, str) or spec in {**_REGISTERED, **(factories or {})}:
+        return user
+    cls = env_class(env_id)
+    if not isinstance(cls, type) or spec not in baseline_names(cls):
+        return user
+    return merged_env_kwargs(user, baseline_env_kwargs(cls, spec), policy=name or spec)
 
 
 def policy_label(spec: str) -> str:

@@ -63,12 +63,10 @@ def reconstruction_rows() -> tuple[list[Row], dict[str, Any]]:
 
 
 def _sweep(policy: str, subject: int, seed: int) -> tuple[Any, dict[str, float]]:
-    import gymnasium as gym
-
     import rus_gym  # noqa: F401
-    from policies.baselines import make_baseline
+    from policies.baselines import make_baseline, make_baseline_env
 
-    env = gym.make("RusSweep3D-v0", subjects=[subject], obs_mode="dict")
+    env = make_baseline_env("RusSweep3D-v0", policy, subjects=[subject], obs_mode="dict")
     obs, _ = env.reset(seed=seed)
     law = make_baseline(policy, env)
     coupling, done = [], False

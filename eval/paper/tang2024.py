@@ -225,12 +225,10 @@ def isc_rollout(
     subject: int, policy: str, seed: int, paths: str = "all", max_steps: int | None = None
 ) -> IscTrace:
     """Scan ``subject`` with the baseline ``policy`` from ``env.reset(seed=seed)`` to the episode's end."""
-    import gymnasium
-
     import rus_gym  # noqa: F401  (registers RusCardiac-v0)
-    from policies.baselines import make_baseline
+    from policies.baselines import make_baseline, make_baseline_env
 
-    env = gymnasium.make("RusCardiac-v0", subjects=[int(subject)], paths=paths, obs_mode="features")
+    env = make_baseline_env("RusCardiac-v0", policy, subjects=[int(subject)], paths=paths, obs_mode="features")
     try:
         law = make_baseline(policy, env)
         obs, _ = env.reset(seed=int(seed))

@@ -36,7 +36,7 @@ import math
 import os
 import warnings
 from collections import OrderedDict
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
 from pathlib import Path
@@ -200,16 +200,58 @@ class Metric:
     doc: str = ""
 
 
+class FrozenKwargs(Mapping[str, Any]):
+    """A read-only, hashable mapping of keyword arguments (a frozen dataclass field that stays hashable)."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Mapping[str, Any] | None = None):
+        for key in items or {}:
+            if not isinstance(key, str) or not key:
+                raise TypeError(f"env_kwargs key {key!r} is invalid; allowed: a non-empty keyword name (str)")
+        self._items: dict[str, Any] = dict(items or {})
+
+    def __getitem__(self, key: str) -> Any:
+        return self._items[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __hash__(self) -> int:
+        return hash(tuple(sorted(self._items.items())))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Mapping) and dict(self._items) == dict(other)
+
+    def __repr__(self) -> str:
+        return f"FrozenKwargs({self._items!r})"
+
+
 @dataclass(frozen=True)
 class Baseline:
     """One of the paper's laws as a baseline: which components of the law (:data:`RusEnv.law_components`) it
     keeps. In residual mode it cancels the others (action = −law on them); in absolute mode it applies the
-    kept ones (action = law on them). ``random`` draws uniform actions instead."""
+    kept ones (action = law on them). ``random`` draws uniform actions instead.
+
+    ``env_kwargs``: env constructor arguments the baseline needs (e.g. a fixed base placement, a local visual
+    servo). Evaluation builds this baseline's envs with them merged over the user's env kwargs; for a key the
+    user also gives, the baseline's value wins, with a warning (:func:`policies.registry.policy_env_kwargs`).
+    Stored as a read-only :class:`FrozenKwargs`, so a ``Baseline`` stays hashable."""
 
     name: str
     doc: str
     keeps: tuple[str, ...] = ()
     random: bool = False
+    env_kwargs: Mapping[str, Any] = field(default_factory=FrozenKwargs)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.env_kwargs, Mapping):
+            raise TypeError(f"env_kwargs={self.env_kwargs!r}; allowed: a mapping of env keyword arguments")
+        if not isinstance(self.env_kwargs, FrozenKwargs):
+            object.__setattr__(self, "env_kwargs", FrozenKwargs(self.env_kwargs))
 
 
 RANDOM_BASELINE = Baseline("random", "uniform random actions", (), random=True)

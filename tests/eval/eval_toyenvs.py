@@ -134,6 +134,25 @@ class ToyIgnoreOptionEnv(ToyRusEnv):
         return super().reset(seed=seed, options={"subject": self.subjects[0]})
 
 
+class ToyKwargsBaselineEnv(ToyRusEnv):
+    """A toy env whose baseline ``rigid_probe`` needs an env argument of its own (``gain=0``: the probe does
+    not tilt, as a baseline with a fixed placement), beside ``admittance`` which runs in the user's env."""
+
+    baselines: ClassVar[tuple[Baseline, ...]] = (
+        Baseline("admittance", "a law in the user's env"),
+        Baseline("rigid_probe", "the probe held rigid (its env has gain=0)", env_kwargs={"gain": 0.0}),
+        Baseline("fragile", "a law whose env cannot set up subject 8", env_kwargs={"fail_subjects": (8,)}),
+    )
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        return obs, {**info, "gain": self.gain}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, reward, terminated, truncated, {**info, "gain": self.gain}
+
+
 class ToyPlainEnv(gym.Env):
     def __init__(self, length: int = 6):
         self.length = int(length)
@@ -217,6 +236,7 @@ for _id, _entry, _steps in (
     ("EvalToyRus-v0", ToyRusEnv, 100),
     ("EvalToyPlain-v0", ToyPlainEnv, 50),
     ("EvalToyIgnoreOption-v0", ToyIgnoreOptionEnv, 100),
+    ("EvalToyKwargs-v0", ToyKwargsBaselineEnv, 100),
 ):
     if _id not in gym.registry:
         gym.register(id=_id, entry_point=_entry, max_episode_steps=_steps)

@@ -78,7 +78,7 @@ def test_results_json_schema(run):
         "per_subject",
         "units",
     } <= set(r)
-    assert r["schema_version"] == 2
+    assert r["schema_version"] == 3
     # what the env declared: its key metrics (in order, first), their direction, every metric's unit
     assert [k["name"] for k in r["key_metrics"]] == ["mean_target_visibility", "force_rmse"]
     assert r["metrics"][:2] == ["mean_target_visibility", "force_rmse"]
@@ -595,8 +595,8 @@ def test_evaluate_takes_policy_objects_and_writes_nothing(tmp_path, monkeypatch)
     assert list(tmp_path.iterdir()) == []
     r = ev.results
     assert r["policies"] == [
-        {"name": "mine", "spec": "<TrackPolicy object>"},
-        {"name": "zero", "spec": "toy_zero"},
+        {"name": "mine", "spec": "<TrackPolicy object>", "env_kwargs": {}},
+        {"name": "zero", "spec": "toy_zero", "env_kwargs": {}},
     ]
     assert [e["seed"] for e in r["episodes"]["mine"]] == [1, 2] and r["subjects"] == [8]
     assert set(ev.episodes) == {"mine", "zero"} and ev.episodes["mine"][0].frames
