@@ -47,14 +47,16 @@ ray-cast hit) smoothed along the path over σ = 5 mm.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Final
 
+import cv2
 import numpy as np
 import open3d as o3d
 from numpy.typing import ArrayLike, NDArray
 
-from rus_gym.errors import DegenerateInputError
+from rus_gym.errors import DegenerateInputError, check_choice
 from rus_gym.geometry import as_transform, invert
 from rus_gym.pipeline._checks import points3, positive
 
@@ -63,16 +65,34 @@ if TYPE_CHECKING:
     from rus_gym.world.scene import Scene
 
 __all__ = [
+    "ARUS_CAMERA_MOUNT",
+    "HAND_EYE_METHODS",
+    "SPHERE_DETECTORS",
+    "HandEyeComparison",
+    "HandEyeViews",
     "Roi",
     "SceneCloud",
+    "SphereFrames",
     "TablePlane",
+    "UsCalibration",
     "arus_roi",
     "arus_trajectory",
+    "calibrate_hand_eye",
+    "calibrate_us",
     "capture_scene_cloud",
+    "chessboard_corners",
+    "compare_hand_eye_methods",
+    "default_flange_image",
     "fiducial_rectangle",
     "fit_table_plane",
+    "hand_eye_table",
+    "image_frame_in_probe",
     "plan_from_scene",
+    "rotation_error_deg",
     "scene_fiducials",
+    "simulate_handeye_views",
+    "simulate_sphere_frames",
+    "sphere_centres",
     "trajectory_transforms",
 ]
 
@@ -675,3 +695,685 @@ def plan_from_scene(
         direction = scene.T_world_body[:3, :3] @ (kp[9] - kp[7])  # elbow → wrist
     traj = arus_trajectory(roi, spacing, waypoints=waypoints, end_margin=end_margin, direction=direction)
     return (traj, roi) if return_roi else traj
+
+
+# ======================================================================================================
+# camera-to-flange hand-eye calibration (II-B)
+# ======================================================================================================
+
+HAND_EYE_METHODS: Final[dict[str, int]] = {
+    "tsai": cv2.CALIB_HAND_EYE_TSAI,
+    "park": cv2.CALIB_HAND_EYE_PARK,
+    "horaud": cv2.CALIB_HAND_EYE_HORAUD,
+    "andreff": cv2.CALIB_HAND_EYE_ANDREFF,
+    "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
+}
+"""OpenCV's AX = XB solvers by name: Tsai & Lenz 1989, Park & Martin 1994, Horaud & Dornaika 1995, Andreff et
+al. 1999, Daniilidis 1999."""
+
+ARUS_CAMERA_MOUNT: Final = np.array(
+    [[0.0, -1.0, 0.0, 0.075], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.03], [0.0, 0.0, 0.0, 1.0]]
+)
+"""Default true ``EE T_C`` of the simulated views: the scene's eye-in-hand mount (75 mm beside the probe axis,
+30 mm along it) with the image turned 90° about the optical axis, so that no axis of X is trivially aligned."""
+
+
+def rotation_error_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
+    """The angle (degrees) of ``R_a R_bᵀ``."""
+    Ra = np.asarray(R_a, dtype=np.float64)
+    Rb = np.asarray(R_b, dtype=np.float64)
+    c = (np.trace(Ra @ Rb.T) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _rotvec_to_matrix(r: FloatArray) -> FloatArray:
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_rotvec(r).as_matrix())
+
+
+@dataclass(frozen=True, eq=False)
+class HandEyeViews:
+    """Simulated calibration data (II-B): per view ``i`` the flange pose ``O T_EE,i`` (``R_gripper2base``,
+    ``t_gripper2base``) and the board pose ``C T_obj,i`` recovered by ``cv2.solvePnP`` from noisy corners
+    (``R_target2cam``, ``t_target2cam``); ``corners_px`` (n×K×2) the noisy corners; ``reprojection_px`` the
+    RMS reprojection error of the PnP solutions; the truth ``T_flange_camera`` and ``T_base_board``."""
+
+    R_gripper2base: FloatArray
+    t_gripper2base: FloatArray
+    R_target2cam: FloatArray
+    t_target2cam: FloatArray
+    corners_px: FloatArray
+    reprojection_px: float
+    T_flange_camera: FloatArray
+    T_base_board: FloatArray
+    camera_matrix: FloatArray
+
+
+def chessboard_corners(board: tuple[int, int] = (9, 6), square: float = 0.025) -> FloatArray:
+    """Inner corners (K×3, board frame, z = 0) of a chessboard with ``board`` = (columns, rows) inner corners,
+    ``square`` m apart, in OpenCV's order (row by row)."""
+    nx, ny = int(board[0]), int(board[1])
+    if nx < 2 or ny < 2:
+        raise ValueError(f"board={board!r} is not allowed; allowed: at least 2 × 2 inner corners")
+    positive("square", square)
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(ny)), axis=-1).reshape(-1, 2).astype(np.float64)
+    return np.concatenate([g * float(square), np.zeros((len(g), 1))], axis=1)
+
+
+def simulate_handeye_views(
+    n_views: int = 20,
+    *,
+    T_flange_camera: ArrayLike | None = None,
+    camera_matrix: ArrayLike | None = None,
+    image_size: tuple[int, int] = (640, 480),
+    board: tuple[int, int] = (9, 6),
+    square: float = 0.025,
+    pixel_noise: float = 0.2,
+    distance: tuple[float, float] = (0.30, 0.55),
+    max_tilt_deg: float = 35.0,
+    max_roll_deg: float = 60.0,
+    robot_noise_mm: float = 0.0,
+    robot_noise_deg: float = 0.0,
+    seed: int | np.random.Generator = 0,
+) -> HandEyeViews:
+    """Views of a chessboard from an eye-in-hand camera (II-B), the board fixed on the table.
+
+    Each view: the camera at a random ``distance`` (m) from the board centre, up to ``max_tilt_deg`` from the
+    board's normal, looking at a point near the centre, rolled by up to ``max_roll_deg`` about its optical
+    axis; views whose corners leave the image are drawn again. The corners are projected with
+    ``camera_matrix`` (default the scene's RealSense D435 preset), Gaussian noise of ``pixel_noise`` px
+    added, and the board pose recovered by ``cv2.solvePnP``; the flange pose is ``T_base_camera · X⁻¹`` with
+    ``X = T_flange_camera`` (default :data:`ARUS_CAMERA_MOUNT`), optionally perturbed by the robot's own
+    error (``robot_noise_mm``, ``robot_noise_deg``, 1σ per axis)."""
+    if int(n_views) < 3:
+        raise ValueError(f"n_views={n_views!r} is not allowed; allowed: at least 3 views (2 motions)")
+    positive("pixel_noise", pixel_noise, allow_zero=True, unit="px")
+    positive("robot_noise_mm", robot_noise_mm, allow_zero=True, unit="mm")
+    positive("robot_noise_deg", robot_noise_deg, allow_zero=True, unit="deg")
+    if not 0 < distance[0] <= distance[1]:
+        raise ValueError(f"distance={distance!r} is not allowed; allowed: 0 < near <= far (m)")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    X = ARUS_CAMERA_MOUNT.copy() if T_flange_camera is None else as_transform(T_flange_camera, "T_flange_camera")
+    if camera_matrix is None:
+        from rus_gym.world.camera import CAMERA_PRESETS
+
+        K = CAMERA_PRESETS["realsense"].intrinsics.K
+    else:
+        K = np.asarray(camera_matrix, dtype=np.float64)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise ValueError(f"camera_matrix must be a 3×3 pinhole matrix with fx, fy > 0, got {K.tolist()}")
+    W, H = int(image_size[0]), int(image_size[1])
+    obj = chessboard_corners(board, square)
+    centre = obj.mean(axis=0)
+    # the board on the table 0.5 m in front of the robot base, turned 20° about the vertical
+    c20, s20 = np.cos(np.radians(20.0)), np.sin(np.radians(20.0))
+    T_base_board = np.array([[c20, -s20, 0, 0.45], [s20, c20, 0, -0.05], [0, 0, 1, 0.0], [0, 0, 0, 1.0]])
+    T_base_board[:3, 3] -= T_base_board[:3, :3] @ centre
+    dist0 = np.zeros(5)
+    Rg: list[FloatArray] = []
+    tg: list[FloatArray] = []
+    Rt: list[FloatArray] = []
+    tt: list[FloatArray] = []
+    corners: list[FloatArray] = []
+    err2: list[float] = []
+    tries = 0
+    while len(Rg) < int(n_views):
+        tries += 1
+        if tries > 100 * int(n_views):
+            raise DegenerateInputError(
+                f"no board view fits the {W}×{H} image at distance={distance!r}; allowed: a larger distance or "
+                "a smaller board"
+            )
+        d = rng.uniform(*distance)
+        tilt = np.radians(rng.uniform(0.0, max_tilt_deg))
+        az = rng.uniform(0.0, 2 * np.pi)
+        eye_b = centre + d * np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+        look = centre + np.array([*rng.uniform(-0.3, 0.3, 2) * float(square) * 2, 0.0])
+        z = look - eye_b
+        z /= np.linalg.norm(z)
+        a = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = a - (a @ z) * z
+        x /= np.linalg.norm(x)
+        R_bc = np.stack([x, np.cross(z, x), z], axis=1)
+        roll = np.radians(rng.uniform(-max_roll_deg, max_roll_deg))
+        cr, sr = np.cos(roll), np.sin(roll)
+        R_bc = R_bc @ np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1.0]])
+        T_board_cam = np.eye(4)
+        T_board_cam[:3, :3], T_board_cam[:3, 3] = R_bc, eye_b
+        T_cam_board = invert(T_board_cam)
+        uv, _ = cv2.projectPoints(obj, cv2.Rodrigues(T_cam_board[:3, :3])[0], T_cam_board[:3, 3], K, dist0)
+        uv = uv.reshape(-1, 2)
+        if not (np.all(uv[:, 0] > 5) and np.all(uv[:, 0] < W - 6) and np.all(uv[:, 1] > 5)
+                and np.all(uv[:, 1] < H - 6)):
+            continue
+        uvn = uv + rng.normal(0.0, float(pixel_noise), uv.shape)
+        ok, rvec, tvec = cv2.solvePnP(obj, uvn, K, dist0, flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            continue
+        rep, _ = cv2.projectPoints(obj, rvec, tvec, K, dist0)
+        err2.append(np.mean(np.sum((rep.reshape(-1, 2) - uvn) ** 2, axis=1)))
+        T_base_flange = T_base_board @ T_board_cam @ invert(X)
+        if robot_noise_mm > 0 or robot_noise_deg > 0:
+            T_base_flange = T_base_flange.copy()
+            T_base_flange[:3, 3] += rng.normal(0.0, robot_noise_mm * 1e-3, 3)
+            dR = _rotvec_to_matrix(rng.normal(0.0, np.radians(robot_noise_deg), 3))
+            T_base_flange[:3, :3] = dR @ T_base_flange[:3, :3]
+        Rg.append(T_base_flange[:3, :3])
+        tg.append(T_base_flange[:3, 3])
+        Rt.append(np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64))
+        tt.append(np.asarray(tvec, dtype=np.float64).ravel())
+        corners.append(uvn)
+    return HandEyeViews(np.array(Rg), np.array(tg), np.array(Rt), np.array(tt), np.array(corners),
+                        float(np.sqrt(np.mean(err2))), X, T_base_board, K)
+
+
+def _rotations(R: ArrayLike, name: str) -> FloatArray:
+    a = np.asarray(R, dtype=np.float64)
+    if a.ndim == 2 and a.shape[1] == 3:  # rotation vectors
+        a = _rotvec_to_matrix(a)
+    if a.ndim != 3 or a.shape[1:] != (3, 3) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be n rotation matrices (n×3×3) or rotation vectors (n×3), got shape "
+                         f"{np.shape(R)}")
+    err = np.abs(np.einsum("nij,nkj->nik", a, a) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(a)
+    bad = np.flatnonzero((err > 1e-4) | (det < 0))
+    if bad.size:
+        raise ValueError(f"{name}[{int(bad[0])}] is not a rotation matrix (orthonormal, det +1)")
+    return a
+
+
+def _translations(t: ArrayLike, n: int, name: str) -> FloatArray:
+    a = np.asarray(t, dtype=np.float64)
+    if a.shape in ((n, 3, 1), (n, 1, 3)):
+        a = a.reshape(n, 3)
+    if a.shape != (n, 3) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {n} finite translations (n×3, m), got shape {np.shape(t)}")
+    return a
+
+
+def _check_motion_diversity(R_g: FloatArray, min_angle_deg: float = 1.0) -> None:
+    """AX = XB needs two relative motions with non-parallel rotation axes (Tsai & Lenz 1989)."""
+    from scipy.spatial.transform import Rotation
+
+    rel = np.einsum("nji,njk->nik", R_g[:1], R_g[1:])  # R_0ᵀ R_i
+    rv = Rotation.from_matrix(rel).as_rotvec()
+    ang = np.linalg.norm(rv, axis=1)
+    big = rv[ang > np.radians(min_angle_deg)]
+    if len(big) >= 2:
+        ax = big / np.linalg.norm(big, axis=1, keepdims=True)
+        if np.max(np.linalg.norm(np.cross(ax[0], ax), axis=1)) > np.sin(np.radians(min_angle_deg)):
+            return
+    raise DegenerateInputError(
+        "R_gripper2base: the robot poses turn about fewer than two distinct axes (by more than "
+        f"{min_angle_deg}°); allowed: views with rotations about at least two non-parallel axes"
+    )
+
+
+def calibrate_hand_eye(
+    R_gripper2base: ArrayLike,
+    t_gripper2base: ArrayLike,
+    R_target2cam: ArrayLike,
+    t_target2cam: ArrayLike,
+    method: str = "park",
+) -> FloatArray:
+    """ARUS II-B: ``EE T_C`` (4×4, the camera in the flange frame) from n ≥ 3 pairs of flange poses in the base
+    (``O T_EE,i``) and board poses in the camera (``C T_obj,i``), with ``cv2.calibrateHandEye``. Rotations
+    as n×3×3 matrices or n×3 rotation vectors; translations in metres. ``method``: one of
+    :data:`HAND_EYE_METHODS`."""
+    check_choice("method", method, HAND_EYE_METHODS)
+    Rg = _rotations(R_gripper2base, "R_gripper2base")
+    n = len(Rg)
+    if n < 3:
+        raise DegenerateInputError(f"R_gripper2base holds {n} poses; allowed: at least 3 (2 motions)")
+    tg = _translations(t_gripper2base, n, "t_gripper2base")
+    Rt = _rotations(R_target2cam, "R_target2cam")
+    if len(Rt) != n:
+        raise ValueError(f"R_target2cam holds {len(Rt)} poses, R_gripper2base {n}; allowed: one per view")
+    tt = _translations(t_target2cam, n, "t_target2cam")
+    _check_motion_diversity(Rg)
+    R, t = cv2.calibrateHandEye(list(Rg), list(tg.reshape(n, 3, 1)), list(Rt), list(tt.reshape(n, 3, 1)),
+                                method=HAND_EYE_METHODS[method])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64).ravel()
+    if not np.all(np.isfinite(T)):
+        raise DegenerateInputError(f"method={method!r}: cv2.calibrateHandEye returned no finite solution")
+    return T
+
+
+@dataclass(frozen=True)
+class HandEyeComparison:
+    """One row of :func:`compare_hand_eye_methods`: errors against the truth (NaN without one) and the spread
+    of the board pose ``O T_obj,i = O T_EE,i X C T_obj,i`` over the views (a residual needing no truth)."""
+
+    method: str
+    rotation_error_deg: float
+    translation_error_mm: float
+    board_spread_mm: float
+    board_spread_deg: float
+    time_ms: float
+    T_flange_camera: FloatArray
+
+    def row(self) -> dict[str, float | str]:
+        return {"method": self.method, "rotation_error_deg": self.rotation_error_deg,
+                "translation_error_mm": self.translation_error_mm, "board_spread_mm": self.board_spread_mm,
+                "board_spread_deg": self.board_spread_deg, "time_ms": self.time_ms}
+
+
+def compare_hand_eye_methods(
+    R_gripper2base: ArrayLike,
+    t_gripper2base: ArrayLike,
+    R_target2cam: ArrayLike,
+    t_target2cam: ArrayLike,
+    T_true: ArrayLike | None = None,
+    methods: Sequence[str] = tuple(HAND_EYE_METHODS),
+) -> list[HandEyeComparison]:
+    """Every method of :data:`HAND_EYE_METHODS` on the same data; errors against ``T_true`` (the known
+    ``EE T_C``, if any) and the board-pose spread (RMS distance of the board origins from their mean, mm; RMS
+    angle of the board rotations from their chordal mean, degrees)."""
+    import time
+
+    from scipy.spatial.transform import Rotation
+
+    Tt = None if T_true is None else as_transform(T_true, "T_true")
+    Rg = _rotations(R_gripper2base, "R_gripper2base")
+    n = len(Rg)
+    tg = _translations(t_gripper2base, n, "t_gripper2base")
+    Rt = _rotations(R_target2cam, "R_target2cam")
+    tt = _translations(t_target2cam, len(Rt), "t_target2cam")
+    rows = []
+    for m in methods:
+        t0 = time.perf_counter()
+        X = calibrate_hand_eye(Rg, tg, Rt, tt, method=m)
+        dt = (time.perf_counter() - t0) * 1e3
+        Rb = np.einsum("nij,jk,nkl->nil", Rg, X[:3, :3], Rt)
+        pb = np.einsum("nij,nj->ni", Rg, tt @ X[:3, :3].T + X[:3, 3]) + tg
+        spread_mm = float(np.sqrt(np.mean(np.sum((pb - pb.mean(axis=0)) ** 2, axis=1)))) * 1e3
+        Rm = Rotation.from_matrix(Rb).mean().as_matrix()
+        spread_deg = float(np.sqrt(np.mean([rotation_error_deg(r, Rm) ** 2 for r in Rb])))
+        if Tt is None:
+            er, et = float("nan"), float("nan")
+        else:
+            er = rotation_error_deg(X[:3, :3], Tt[:3, :3])
+            et = float(np.linalg.norm(X[:3, 3] - Tt[:3, 3])) * 1e3
+        rows.append(HandEyeComparison(m, er, et, spread_mm, spread_deg, dt, X))
+    return rows
+
+
+def hand_eye_table(rows: Sequence[HandEyeComparison]) -> str:
+    """The comparison as a markdown table."""
+    out = ["| method | rotation error (deg) | translation error (mm) | board spread (mm) | board spread (deg) |",
+           "|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r.method} | {r.rotation_error_deg:.3f} | {r.translation_error_mm:.2f} | "
+                   f"{r.board_spread_mm:.2f} | {r.board_spread_deg:.3f} |")
+    return "\n".join(out)
+
+
+# ======================================================================================================
+# ultrasound-to-flange calibration with a sphere phantom (II-C, Eq. 2–4)
+# ======================================================================================================
+
+
+def image_frame_in_probe(probe: Any) -> FloatArray:
+    """``T_probe_image`` of a scan-converted image (:class:`rus_gym.ultrasound.ProbeGeometry`): pixel
+    ``p^I = [u, v, 0, 1]`` (u = column, v = row) at ``T_s p^I = (s u, s v, 0)`` in the image frame, whose
+    origin is the centre of pixel (0, 0), x along the columns (the probe's x, the array), y down the rows
+    (the probe's z, the beam) and z = x × y (the probe's −y)."""
+    x0, z0, px = probe.image_extent()
+    T = np.eye(4)
+    T[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    T[:3, 3] = [x0 + 0.5 * px, 0.0, z0 + 0.5 * px]
+    return T
+
+
+def default_flange_image(probe: Any) -> FloatArray:
+    """The true ``EE T_I`` of the simulated calibration: the scene's linear probe on the flange (F/T sensor
+    plus probe length along the flange z) with a holder error of 1.5 mm and 1.2° (a 3-D printed part's
+    tolerance; our choice), times :func:`image_frame_in_probe`."""
+    from rus_gym.world.probes import PROBE_SHAPES
+    from rus_gym.world.sensors import FT_SENSOR_THICKNESS
+
+    T_fp = np.eye(4)
+    T_fp[:3, :3] = _rotvec_to_matrix(np.radians(1.2) * np.array([0.6, -0.8, 0.0]))
+    T_fp[:3, 3] = [0.0012, -0.0009, FT_SENSOR_THICKNESS + PROBE_SHAPES["linear"].length]
+    return T_fp @ image_frame_in_probe(probe)
+
+
+@dataclass(frozen=True, eq=False)
+class SphereFrames:
+    """Simulated sphere-phantom calibration data: B-mode ``frames`` (n×H×W uint8), the flange poses the robot
+    reports ``T_base_flange`` (n×4×4), the pixel size, and the truth — ``T_flange_image``, the sphere's
+    position and radius (base frame, m), the sphere centre's projection in each image ``centres_px`` (n×2,
+    u = column, v = row) and the image plane's distance from the centre ``elevation_mm``."""
+
+    frames: NDArray[np.uint8]
+    T_base_flange: FloatArray
+    pixel_mm: float
+    T_flange_image: FloatArray
+    sphere_position: FloatArray
+    sphere_radius: float
+    centres_px: FloatArray
+    elevation_mm: FloatArray
+
+
+def simulate_sphere_frames(
+    n_frames: int = 60,
+    *,
+    sphere_radius: float = 0.005,
+    sphere_position: ArrayLike = (0.45, 0.0, 0.10),
+    sphere_tissue: str = "pva",
+    T_flange_image: ArrayLike | None = None,
+    probe: Any = None,
+    depth_range: tuple[float, float] = (0.015, 0.045),
+    max_tilt_deg: float = 25.0,
+    elevation_sd: float = 0.0003,
+    robot_noise_mm: float = 0.0,
+    seed: int = 0,
+) -> SphereFrames:
+    """B-mode frames of a sphere in a water tank (II-C, Fig. 2) from the suite's ultrasound simulator.
+
+    The sphere (``sphere_tissue``, radius ``sphere_radius``) sits at ``sphere_position`` in the robot's base
+    frame; the probe (default the ARUS 12 MHz linear probe, 6 cm, 256² image) images it from random poses:
+    beam turned by any angle about its axis and tilted by up to ``max_tilt_deg``, the sphere anywhere across
+    the middle 60 % of the array and at ``depth_range``, the image plane ``N(0, elevation_sd)`` m from the
+    sphere's centre (the plane never passes exactly through it). ``robot_noise_mm``: 1σ error of the
+    reported flange positions. Deterministic in ``seed``."""
+    from rus_gym.anatomy.tissues import label
+    from rus_gym.anatomy.volume import LabelVolume
+    from rus_gym.ultrasound import Simulator, linear_probe
+
+    n = int(n_frames)
+    if n < 4:
+        raise ValueError(f"n_frames={n_frames!r} is not allowed; allowed: at least 4 frames")
+    r = positive("sphere_radius", sphere_radius)
+    c = np.asarray(sphere_position, dtype=np.float64)
+    if c.shape != (3,) or not np.all(np.isfinite(c)):
+        raise ValueError(f"sphere_position={sphere_position!r} is not allowed; allowed: 3 finite numbers (m)")
+    positive("elevation_sd", elevation_sd, allow_zero=True)
+    pr = linear_probe(out_size=256) if probe is None else probe
+    if not 0 < depth_range[0] < depth_range[1] <= pr.depth:
+        raise ValueError(f"depth_range={depth_range!r} is not allowed; allowed: 0 < near < far <= {pr.depth} m")
+    X = default_flange_image(pr) if T_flange_image is None else as_transform(T_flange_image, "T_flange_image")
+    T_pi = image_frame_in_probe(pr)
+    T_flange_probe = X @ invert(T_pi)
+    rng = np.random.default_rng(seed)
+    # a fine volume around the sphere (0.1 mm) inside a coarse water tank (2 mm) — finest first
+    sp = 1e-4
+    half = r + 0.002
+    m = int(np.ceil(2 * half / sp)) + 1
+    ax = np.arange(m) * sp - half
+    gx, gy, gz = np.meshgrid(ax, ax, ax, indexing="ij")
+    lab = np.full((m, m, m), label("water"), np.uint8)
+    lab[gx**2 + gy**2 + gz**2 <= r * r] = label(sphere_tissue)
+    fine = LabelVolume(lab, np.full(3, sp), c - half, name="sphere")
+    tank_half = pr.depth + 0.04
+    mt = int(np.ceil(2 * tank_half / 0.002)) + 1
+    tank = LabelVolume(np.full((mt, mt, mt), label("water"), np.uint8), np.full(3, 0.002), c - tank_half,
+                       name="water_tank")
+    sim = Simulator([fine, tank], pr, seed=seed)
+    R_down = np.diag([1.0, -1.0, -1.0])  # beam (probe z) pointing down the base z
+    frames = np.empty((n, pr.out_size, pr.out_size), np.uint8)
+    T_bf = np.empty((n, 4, 4))
+    centres = np.empty((n, 2))
+    elev = np.empty(n)
+    half_w = 0.3 * pr.width
+    for i in range(n):
+        yaw = rng.uniform(-np.pi, np.pi)
+        tilt = _rotvec_to_matrix(np.append(rng.uniform(-1.0, 1.0, 2) * np.radians(max_tilt_deg) / np.sqrt(2), 0.0))
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ R_down @ tilt
+        q = np.array([rng.uniform(-half_w, half_w), rng.normal(0.0, float(elevation_sd)), rng.uniform(*depth_range)])
+        T_bp = np.eye(4)
+        T_bp[:3, :3], T_bp[:3, 3] = R, c - R @ q
+        frames[i] = sim.render(T_bp).bmode
+        T = T_bp @ invert(T_flange_probe)
+        if robot_noise_mm > 0:
+            T[:3, 3] += rng.normal(0.0, robot_noise_mm * 1e-3, 3)
+        T_bf[i] = T
+        row, col = pr.probe_to_pixel(q[0], q[2])
+        centres[i] = (float(col), float(row))
+        elev[i] = q[1] * 1e3
+    return SphereFrames(frames, T_bf, pr.image_extent()[2] * 1e3, X, c, r, centres, elev)
+
+
+def _circle_ransac(P: FloatArray, rng: np.random.Generator, iterations: int, tol: float
+                   ) -> tuple[FloatArray, float] | None:
+    """RANSAC circle (3-point circumcircles), refit by the algebraic least-squares circle (Kåsa 1976) to the
+    best hypothesis' inliers. ``P``: (m, 2) boundary points."""
+    if len(P) < 5:
+        return None
+    idx = rng.integers(0, len(P), size=(iterations, 3))
+    a, b, c = P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]]
+    d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
+    ok = np.abs(d) > 1e-9
+    if not ok.any():
+        return None
+    a, b, c, d = a[ok], b[ok], c[ok], d[ok]
+    na, nb, nc = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
+    ux = (na * (b[:, 1] - c[:, 1]) + nb * (c[:, 1] - a[:, 1]) + nc * (a[:, 1] - b[:, 1])) / d
+    uy = (na * (c[:, 0] - b[:, 0]) + nb * (a[:, 0] - c[:, 0]) + nc * (b[:, 0] - a[:, 0])) / d
+    rad = np.hypot(a[:, 0] - ux, a[:, 1] - uy)
+    res = np.abs(np.hypot(P[None, :, 0] - ux[:, None], P[None, :, 1] - uy[:, None]) - rad[:, None])
+    best = int(np.argmax((res < tol).sum(axis=1)))
+    inl = res[best] < tol
+    Q = P[inl] if inl.sum() >= 3 else P
+    A = np.column_stack([2.0 * Q[:, 0], 2.0 * Q[:, 1], np.ones(len(Q))])
+    sol, *_ = np.linalg.lstsq(A, (Q**2).sum(axis=1), rcond=None)
+    cx, cyy = float(sol[0]), float(sol[1])
+    r2 = float(sol[2]) + cx * cx + cyy * cyy
+    if r2 <= 0:
+        return None
+    return np.array([cx, cyy]), float(np.sqrt(r2))
+
+
+SPHERE_DETECTORS: Final = ("ransac", "hough")
+"""Circle finders of :func:`sphere_centres`."""
+
+
+def sphere_centres(
+    frames: ArrayLike,
+    *,
+    method: str = "ransac",
+    min_radius_px: float = 4.0,
+    max_radius_px: float | None = None,
+    inlier_px: float = 1.5,
+    iterations: int = 200,
+    seed: int = 0,
+) -> tuple[FloatArray, FloatArray]:
+    """The sphere's cross-section in each B-mode frame (II-C, Fig. 2): centres ``p_i^I`` as (u, v) pixels
+    (u = column, v = row) and radii (px); NaN rows where none is found.
+
+    ``method="ransac"`` (the paper's): Gaussian blur, Otsu threshold, closing and opening, the most circular
+    connected region of at least ``min_radius_px``, a RANSAC circle fit to its outer boundary (``inlier_px``
+    tolerance). ``method="hough"``: ``cv2.HoughCircles`` on the blurred frame (the strongest circle)."""
+    check_choice("method", method, SPHERE_DETECTORS)
+    F = np.asarray(frames)
+    if F.ndim == 2:
+        F = F[None]
+    if F.ndim != 3 or F.shape[0] == 0 or min(F.shape[1:]) < 8:
+        raise ValueError(f"frames must be a non-empty n×H×W (or H×W) image stack, got shape {np.shape(frames)}")
+    positive("min_radius_px", min_radius_px, unit="px")
+    rmax = float(max(F.shape[1:]) / 2 if max_radius_px is None else positive("max_radius_px", max_radius_px, unit="px"))
+    rng = np.random.default_rng(seed)
+    centres = np.full((len(F), 2), np.nan)
+    radii = np.full(len(F), np.nan)
+    k_close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+    k_open = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    for i, f in enumerate(F):
+        img = f if f.dtype == np.uint8 else np.clip(f, 0, 255).astype(np.uint8)
+        blur = cv2.GaussianBlur(img, (0, 0), 1.5)
+        if method == "hough":
+            circ = cv2.HoughCircles(blur, cv2.HOUGH_GRADIENT, dp=1, minDist=float(max(F.shape[1:])), param1=100,
+                                    param2=12, minRadius=int(min_radius_px), maxRadius=int(rmax))
+            if circ is not None:
+                centres[i] = circ[0, 0, :2]
+                radii[i] = circ[0, 0, 2]
+            continue
+        thr, _ = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        mask = (blur > max(thr, 10)).astype(np.uint8)
+        mask = cv2.morphologyEx(cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k_close), cv2.MORPH_OPEN, k_open)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        best, score = None, 0.0
+        for cnt in contours:
+            area = cv2.contourArea(cnt)
+            (_, _), rad = cv2.minEnclosingCircle(cnt)
+            if rad < min_radius_px or rad > rmax or area <= 0:
+                continue
+            s = area / (np.pi * rad * rad)  # 1 for a disc
+            if s > score:
+                best, score = cnt, s
+        if best is None or score < 0.5:
+            continue
+        fit = _circle_ransac(best.reshape(-1, 2).astype(np.float64), rng, int(iterations), float(inlier_px))
+        if fit is not None:
+            centres[i], radii[i] = fit
+    return centres, radii
+
+
+@dataclass(frozen=True, eq=False)
+class UsCalibration:
+    """Result of :func:`calibrate_us`: ``T_ee_image`` (Eq. 4, ``EE T_I``), the pixel size ``pixel_mm``
+    (s_x, s_y of ``T_s``), the sphere position in the base frame, and the residual as the paper reports it:
+    ``residuals_mm`` = ``|O T_EE,i EE T_I T_s p_i^I − p^O|`` per frame, their RMSE and standard deviation."""
+
+    T_ee_image: FloatArray
+    pixel_mm: tuple[float, float]
+    sphere_position: FloatArray
+    rmse_mm: float
+    sd_mm: float
+    residuals_mm: FloatArray
+    n_frames: int
+
+    @property
+    def T_s(self) -> FloatArray:
+        """The scale matrix ``T_s = diag(s_x, s_y, 1, 1)`` (m per pixel)."""
+        return np.diag([self.pixel_mm[0] * 1e-3, self.pixel_mm[1] * 1e-3, 1.0, 1.0])
+
+    def pixels_to_base(self, T_base_ee: ArrayLike, uv: ArrayLike) -> FloatArray:
+        """Eq. 3: base-frame points (m×3) of pixels ``uv`` (m×2: u = column, v = row) of a frame taken at
+        flange pose ``T_base_ee``."""
+        T = as_transform(T_base_ee, "T_base_ee")
+        p = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        q = np.column_stack([p[:, 0] * self.pixel_mm[0] * 1e-3, p[:, 1] * self.pixel_mm[1] * 1e-3,
+                             np.zeros(len(p))])
+        M = T @ self.T_ee_image
+        return np.asarray(q @ M[:3, :3].T + M[:3, 3])
+
+
+def _project_rotation(M: FloatArray) -> FloatArray:
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    return np.asarray(R)
+
+
+def calibrate_us(
+    poses: ArrayLike,
+    centres_px: ArrayLike,
+    pixel_mm: float | tuple[float, float] | None,
+    *,
+    sphere_position: ArrayLike | None = None,
+    estimate_scale: bool = False,
+    T_ee_image0: ArrayLike | None = None,
+    loss: str = "linear",
+) -> UsCalibration:
+    """ARUS II-C, Eq. 2: ``EE T_I`` (and the sphere position ``p^O`` unless it is given) from flange poses
+    ``poses`` (n×4×4, ``O T_EE,i``) and the sphere centres ``centres_px`` (n×2, (u, v) pixels, NaN rows are
+    skipped) by ``scipy.optimize.least_squares``.
+
+    ``pixel_mm``: the image's pixel size (one number or (s_x, s_y), mm), i.e. ``T_s``; with
+    ``estimate_scale=True`` it is estimated too (``pixel_mm`` then only seeds nothing and may be ``None``).
+    ``sphere_position``: ``p^O`` from trilateration (3, m), held fixed. The start is the linear solution of
+    ``R_i (u_i a_1 + v_i a_2 + t) − p = −t_i`` (``a_1, a_2`` the first two columns of ``EE R_I`` scaled by
+    the pixel size), projected on a rotation, unless ``T_ee_image0`` is given. ``loss``: scipy's robust loss
+    ("linear", "soft_l1", "huber", "cauchy")."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    check_choice("loss", loss, ("linear", "soft_l1", "huber", "cauchy"))
+    T = np.asarray(poses, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"poses must be n finite 4×4 flange poses (n×4×4), got shape {np.shape(poses)}")
+    C = np.asarray(centres_px, dtype=np.float64)
+    if C.shape != (len(T), 2):
+        raise ValueError(f"centres_px must be {len(T)}×2 (one (u, v) per pose), got shape {C.shape}")
+    ok = np.all(np.isfinite(C), axis=1)
+    p_known = None
+    if sphere_position is not None:
+        p_known = np.asarray(sphere_position, dtype=np.float64)
+        if p_known.shape != (3,) or not np.all(np.isfinite(p_known)):
+            raise ValueError(f"sphere_position={sphere_position!r} is not allowed; allowed: 3 finite numbers (m)")
+    need = 5 if p_known is None else 4
+    if ok.sum() < need:
+        raise DegenerateInputError(
+            f"centres_px has {int(ok.sum())} detected centres; allowed: at least {need} (more than the unknowns / 3)"
+        )
+    T, C = T[ok], C[ok]
+    R_i, t_i = T[:, :3, :3], T[:, :3, 3]
+    if estimate_scale:
+        s0 = None
+    else:
+        if pixel_mm is None:
+            raise ValueError("pixel_mm=None is not allowed without estimate_scale=True; allowed: the pixel size in mm")
+        sx, sy = (float(pixel_mm), float(pixel_mm)) if np.isscalar(pixel_mm) else map(float, pixel_mm)  # type: ignore[arg-type]
+        positive("pixel_mm", sx, unit="mm")
+        positive("pixel_mm", sy, unit="mm")
+        s0 = np.array([sx, sy]) * 1e-3
+    n = len(T)
+    us = float(max(np.abs(C).max(), 1.0))
+    u, v = C[:, 0] / us, C[:, 1] / us
+    # linear start: rows [u R_i, v R_i, R_i, −I] [a1 a2 t p] = −t_i  (or p on the right when known)
+    A = np.concatenate([u[:, None, None] * R_i, v[:, None, None] * R_i, R_i], axis=2)
+    if p_known is None:
+        A = np.concatenate([A, -np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2)
+        b = -t_i
+    else:
+        b = p_known[None, :] - t_i
+    A2, b2 = A.reshape(3 * n, -1), b.reshape(-1)
+    sv = np.linalg.svd(A2, compute_uv=False)
+    if sv[-1] < 1e-6 * sv[0]:
+        raise DegenerateInputError(
+            "poses: the flange rotations and sphere positions in the image do not determine EE T_I (rank-deficient "
+            "Eq. 2); allowed: frames with the probe turned about at least two axes and the sphere at several "
+            "places in the image"
+        )
+    x, *_ = np.linalg.lstsq(A2, b2, rcond=None)
+    a1, a2 = x[0:3] / us, x[3:6] / us
+    t0 = x[6:9]
+    if T_ee_image0 is not None:
+        T0 = as_transform(T_ee_image0, "T_ee_image0")
+        R0, t0 = T0[:3, :3], T0[:3, 3]
+    else:
+        R0 = _project_rotation(np.column_stack([a1 / np.linalg.norm(a1), a2 / np.linalg.norm(a2),
+                                                np.cross(a1, a2) / np.linalg.norm(np.cross(a1, a2))]))
+    s_init = np.array([np.linalg.norm(a1), np.linalg.norm(a2)]) if s0 is None else s0
+    p_init = x[9:12] if p_known is None else p_known
+
+    def unpack(z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        R = Rotation.from_rotvec(z[:3]).as_matrix()
+        k = 6
+        p = p_known if p_known is not None else z[k:k + 3]
+        k += 0 if p_known is not None else 3
+        s = s0 if s0 is not None else z[k:k + 2]
+        return R, z[3:6], p, s
+
+    def points(z: FloatArray) -> FloatArray:
+        R, t, _, s = unpack(z)
+        q = np.column_stack([C[:, 0] * s[0], C[:, 1] * s[1], np.zeros(n)]) @ R.T + t
+        return np.einsum("nij,nj->ni", R_i, q) + t_i
+
+    def residual(z: FloatArray) -> FloatArray:
+        return (points(z) - unpack(z)[2]).ravel()
+
+    z0 = np.concatenate([Rotation.from_matrix(R0).as_rotvec(), t0,
+                         [] if p_known is not None else p_init, [] if s0 is not None else s_init])
+    sol = least_squares(residual, z0, method="lm" if loss == "linear" else "trf", loss=loss, x_scale="jac")
+    R, t, p, s = unpack(sol.x)
+    Tei = np.eye(4)
+    Tei[:3, :3], Tei[:3, 3] = R, t
+    err = np.linalg.norm(points(sol.x) - p, axis=1) * 1e3
+    return UsCalibration(Tei, (float(s[0]) * 1e3, float(s[1]) * 1e3), np.asarray(p, dtype=np.float64).copy(),
+                         float(np.sqrt(np.mean(err**2))), float(np.std(err)), err, n)
