@@ -178,6 +178,8 @@ class HybridForceImpedance:
     def update_force(self, f_measured: float, dt: float, in_contact: bool = True) -> float:
         """One force sample: safety rules, then Eq. 6 (or the pause's back-off); returns the offset (m, along
         the probe's z) that :meth:`desired_pose` applies."""
+        if not np.isfinite(f_measured):
+            raise ValueError(f"f_measured={f_measured!r} is not allowed; allowed: a finite force in N")
         state = self.safety.update(f_measured)
         if state is SafetyState.ABORT:
             self.force.reset()
