@@ -4,7 +4,14 @@ Usage::
 
     python -m eval.compare --env RusCardiac-v0 --policies isc_admittance,admittance,none,zoo:ppo \\
         --subjects test --episodes 3 --seed 0 --out reports/cardiac [--baseline isc_admittance] \\
-        [--env-kwargs key:value ...] [--n-subjects K] [--gym-packages MODULE ...]
+        [--env-kwargs key:value ...] [--n-subjects K] [--gym-packages MODULE ...] \\
+        [--backend {local,ray}] [--address ADDR] [--workers N]
+
+``--backend ray`` runs the episodes as Ray tasks on ``--workers`` worker processes (one env each, one
+torch/BLAS thread; :mod:`eval.ray_backend`), on a running cluster with ``--address`` (``auto`` or
+``HOST:PORT``), and writes the same results.json as the local backend (byte for byte apart from
+``created_utc``). Ray is the optional extra ``pip install -e .[distributed]``; without it the option
+fails with that message.
 
 From Python: :func:`run_compare` (same arguments; returns the path of ``report.html``) or
 :func:`evaluate` (no files; takes policy objects too, e.g. an agent being trained).
@@ -71,6 +78,7 @@ from eval.compare_report import (  # noqa: F401  (re-exported: the report's part
     per_subject_tables,
     summary_table,
 )
+from eval.ray_backend import BACKENDS, EpisodeJob, check_workers, require_ray, run_episodes
 from eval.results import (  # noqa: F401  (re-exported: the results' parts)
     SCHEMA_VERSION,
     build_results,
@@ -166,6 +174,53 @@ def _body_surface(factory: EnvFactory, plan: EpisodePlan) -> np.ndarray | None:
     return pts.reshape(-1, 3) if pts.size and pts.size % 3 == 0 else None
 
 
+def _ray_rollouts(
+    env_id: str,
+    subject_set: list[int | str] | str,
+    run_kwargs: Mapping[str, dict[str, Any]],
+    factories: Mapping[str, EnvFactory],
+    policies: Mapping[str, Any],
+    plan: EpisodePlan,
+    *,
+    seed: int,
+    n_frames: int,
+    max_steps: int,
+    address: str | None,
+    workers: int | None,
+    modules: Sequence[str],
+    on_episode: Any,
+) -> tuple[dict[str, list[Episode]], dict[int | str, str]]:
+    """:func:`rollout` of every policy on the Ray backend: the same episodes, frames for the first episode of
+    each policy, the subjects that could not be set up (id → error, in the order the local backend finds them)."""
+    def job(i: int, name: str, subject: int | str | None, s: int, frames: int) -> EpisodeJob:
+        return EpisodeJob(index=i, env_id=env_id, env_kwargs=factories[name].env_kwargs, subjects=subject_set,
+                          policy_name=name, policy=policies[name], subject=subject, seed=s, n_frames=frames,
+                          max_steps=max_steps, policy_seed=seed)
+
+    flat = [(name, k, subj, s) for name in policies for k, (subj, s) in enumerate(plan)]
+    jobs = [job(i, name, subj, s, n_frames if k == 0 else 0) for i, (name, k, subj, s) in enumerate(flat)]
+    outcomes = run_episodes(jobs, workers=workers, address=address, modules=modules,
+                            on_outcome=lambda _o: on_episode())
+    failed: dict[int | str, str] = {}
+    episodes: dict[str, list[Episode]] = {name: [] for name in policies}
+    framed: set[str] = set()  # policies whose first episode (the one with frames) ran
+    for j, out in zip(jobs, outcomes, strict=True):
+        if out.failed_subject is not None:
+            failed.setdefault(out.failed_subject, str(out.error))
+        else:
+            episodes[j.policy_name].append(out.episode)
+            if j.n_frames > 0:
+                framed.add(j.policy_name)
+    # frames come from a policy's first episode that ran: re-run it with frames when the first planned one failed
+    redo = [job(len(jobs) + n, name, eps[0].subject, eps[0].seed, n_frames)
+            for n, (name, eps) in enumerate(episodes.items()) if n_frames > 0 and eps and name not in framed]
+    if redo:
+        for j, out in zip(redo, run_episodes(redo, workers=workers, address=address, modules=modules), strict=True):
+            if out.episode is not None:
+                episodes[j.policy_name][0] = out.episode
+    return episodes, failed
+
+
 @dataclass
 class Evaluation:
     """What :func:`evaluate` measured: the results.json document, the episodes (with traces and frames)
@@ -200,12 +255,25 @@ def evaluate(
     n_resamples: int = DEFAULT_RESAMPLES,
     progress: bool = True,
     policy_factories: Mapping[str, PolicyFactory] | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+    modules: Sequence[str] = (),
 ) -> Evaluation:
     """Run every policy on every (subject, seed) episode and summarise; writes nothing.
 
     ``policies`` are specs (see :func:`resolve_policy`), or a mapping report name → spec or policy object
     (e.g. a model being trained). ``baseline`` is one of the report names (default: the first).
+
+    ``backend="ray"`` runs the episodes on ``workers`` Ray workers (:mod:`eval.ray_backend`; ``address``: a
+    running cluster, default a local instance) and gives the same results as ``"local"``; ``modules`` are
+    imported in every worker first (the ``--gym-packages``). Specs of ``policy_factories`` and policy objects
+    are resolved here and pickled to the workers; every other spec is resolved in the worker.
     """
+    check_choice("backend", backend, BACKENDS)
+    if backend == "ray":
+        require_ray()
+        check_workers(workers)
     check_choice("env", env_id, list(gym.registry))
     table = _policy_table(policies)
     baseline = check_choice("baseline", baseline if baseline is not None else next(iter(table)), list(table))
@@ -240,7 +308,18 @@ def evaluate(
         all_episodes: dict[str, list[Episode]] = {}
         total = len(resolved) * len(plan)
         with tqdm(total=total, desc=f"eval {env_id}", unit="ep", disable=not progress) as bar:
-            for name, policy in resolved.items():
+            if backend == "ray":
+                shipped = {
+                    name: p if isinstance(p, str) and p not in (policy_factories or {}) else resolved[name]
+                    for name, p in table.items()
+                }
+                all_episodes, ray_failed = _ray_rollouts(
+                    env_id, subject_set, run_kwargs, policy_factory, shipped, plan, seed=seed,
+                    n_frames=n_frames, max_steps=max_steps, address=address, workers=workers, modules=modules,
+                    on_episode=lambda: bar.update(1),
+                )
+                failed.update(ray_failed)
+            for name, policy in resolved.items() if backend == "local" else ():
                 bar.set_postfix_str(name)
                 all_episodes[name] = rollout(
                     policy_factory[name],
@@ -298,6 +377,10 @@ def run_compare(
     n_resamples: int = DEFAULT_RESAMPLES,
     progress: bool = True,
     policy_factories: Mapping[str, PolicyFactory] | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+    modules: Sequence[str] = (),
 ) -> Path:
     """:func:`evaluate`, then write the report directory ``out`` atomically; returns ``out/report.html``.
 
@@ -319,6 +402,10 @@ def run_compare(
             n_resamples=n_resamples,
             progress=progress,
             policy_factories=policy_factories,
+            backend=backend,
+            address=address,
+            workers=workers,
+            modules=modules,
         )
         write_compare_report(tmp, evaluation)
     return Path(out) / "report.html"
@@ -358,6 +445,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="modules to import first (they may register envs and policies)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="local: episodes in this process; ray: episodes as Ray tasks (pip install -e .[distributed])")
+    p.add_argument("--address", default=None,
+                   help="ray: a running cluster (auto, or HOST:PORT as 'ray start --head' prints; default: local)")
+    p.add_argument("--workers", type=int, default=None, help="ray: worker processes (default: the cluster's CPUs)")
     return p
 
 
@@ -383,11 +475,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_steps=args.max_steps,
             n_resamples=args.bootstrap_resamples,
             progress=not args.no_progress,
+            backend=args.backend,
+            address=args.address,
+            workers=args.workers,
+            modules=args.gym_packages,
         )
     except KeyboardInterrupt:
         print("interrupted: no report written", file=sys.stderr)
         return 130
-    except (RusGymError, ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
+    except (RusGymError, ValueError, TypeError, FileExistsError, FileNotFoundError, ImportError) as exc:
         # errors found after parsing end as argument errors do: one line, no traceback, nothing written
         print(f"error: {exc}", file=sys.stderr)
         return 2

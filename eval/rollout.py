@@ -231,6 +231,7 @@ def run_episode(
 ) -> Episode:
     """Run one episode of ``policy`` in ``env`` from ``reset(seed=seed, options=reset_options)``.
 
+    A policy with a ``seed_episode(seed)`` method (the baselines) is reseeded with the episode's seed first.
     ``n_frames > 0`` keeps that many evenly spaced frames (the render, else the image observation; with a
     render also the image observation as ``images``). The episode ends on ``terminated`` or
     ``truncated``, or after ``max_steps`` steps (then counted as truncated). The recorded subject is
@@ -238,6 +239,9 @@ def run_episode(
     """
     if max_steps < 1:
         raise ValueError(f"max_steps={max_steps!r} is invalid; allowed: an integer >= 1")
+    reseed = getattr(policy, "seed_episode", None)
+    if callable(reseed):
+        reseed(int(seed))  # a policy with a generator of its own: the episode depends on its seed only
     obs, info = env.reset(seed=int(seed), options=dict(reset_options) if reset_options else None)
     reported = info.get("subject") if isinstance(info, Mapping) else None
     as_number = scalar(reported)

@@ -147,11 +147,18 @@ class BaselinePolicy:
             if feature not in feature_names:
                 raise ValueError(f"env declares law component {feature!r} but has no such feature")
             self._writes.append((feature_names.index(feature), index, -1.0 if residual else 1.0))
+        self._seed = seed
         self._rng = np.random.default_rng(seed)
         if self._writes and not self.random and not self._has_features(env.observation_space):
             raise ValueError(
                 f"baseline {name!r} reads the law's commands from the 'features' observation; the env has "
                 f"obs_mode={getattr(base, 'obs_mode', '?')!s}; allowed: obs_mode 'features' or 'dict'")
+
+    def seed_episode(self, seed: int) -> None:
+        """Reseed the policy's own generator (``random``) for the episode of reset seed ``seed``, so that an
+        episode's actions depend on its seed only, not on the episodes run before it (evaluation calls this
+        before each episode; the local and the Ray backends then give the same episodes)."""
+        self._rng = np.random.default_rng([0 if self._seed is None else int(self._seed), int(seed)])
 
     @staticmethod
     def _has_features(space: gym.Space[Any]) -> bool:
