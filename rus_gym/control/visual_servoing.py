@@ -15,8 +15,11 @@ Choices where the paper is silent, written down:
 
 * ``asd_tolerance`` = 2 mm (about four pixels of the 12 MHz, 6 cm image): the paper labels a class
   "acceptable or not based on how low the distance is" without a number;
-* a class present in ``I_k`` or its union but not in the other has an infinite distance (rejected); a class in
-  neither is not judged; the first frame's union is ``I_{k+1}`` alone and the last frame's ``I_{k−1}`` alone;
+* a class present in ``I_k`` or its union but not in the other has an infinite distance (rejected) when the side
+  holding it has at least ``min_area`` pixels (20: 4.4 mm² of the 12 MHz image); smaller classes — thin
+  slivers at the edge of detection, such as a bone's top echo, which come and go from frame to frame — and
+  classes in neither image are not judged; the first frame's union is ``I_{k+1}`` alone and the last frame's
+  ``I_{k−1}`` alone;
 * an optional ``min_confidence``: the mean segmentation confidence of the frame's segmented pixels must reach
   it (off by default — the paper's criteria are the distance and the force);
 * frames of a re-scan are judged and dropped from the reconstruction like any other but not re-queued again
@@ -139,7 +142,8 @@ class FrameCheck:
     """The frame's index as it was pushed."""
     accepted: bool
     asd: FloatArray
-    """Per foreground class, the distance to the neighbours' union (m; NaN: class in none of the three)."""
+    """Per foreground class, the distance to the neighbours' union (m; NaN: not judged, the class is under
+    ``min_area`` pixels in the frame and in the union)."""
     force: float
     segmentation_ok: bool
     force_ok: bool
@@ -159,6 +163,7 @@ class LocalVisualServo:
     asd_tolerance: float = ASD_TOLERANCE
     force_tolerance: tuple[float, float] = VS_FORCE_TOLERANCE
     min_confidence: float | None = None
+    min_area: int = 20
     queue: list[int] = field(default_factory=list)
     _frames: list[tuple[int, BoolArray, float, float, bool]] = field(default_factory=list, repr=False)
 
@@ -172,6 +177,8 @@ class LocalVisualServo:
             raise ValueError(f"force_tolerance={self.force_tolerance!r}; allowed: (low, high) N with 0 <= low < high")
         if self.min_confidence is not None:
             check_range("min_confidence", self.min_confidence, 0.0, 1.0)
+        if int(self.min_area) != self.min_area or self.min_area < 1:
+            raise ValueError(f"min_area={self.min_area!r}; allowed: an integer number of pixels >= 1")
 
     def reset(self) -> None:
         self.queue.clear()
@@ -210,7 +217,7 @@ class LocalVisualServo:
         asd = np.full(self.n_classes - 1, np.nan)
         for c in range(self.n_classes - 1):
             union = frame_union(None if prev is None else prev[c], None if following is None else following[c])
-            if union.any() or masks[c].any():
+            if max(int(union.sum()), int(masks[c].sum())) >= self.min_area:
                 asd[c] = average_surface_distance(masks[c], union, self.pixel)
         return self._verdict(frame, asd)
 

@@ -81,7 +81,8 @@ phantoms' canonical names ``arus_forearm_simple`` / ``arus_forearm_realistic`` t
 
 Segmentation ``"label_noise"`` (the default, for training speed; :func:`label_noise_segmentation`): the true class
 image where the frame is visible (coupled, not shadowed, echo above the noise floor), each class's region eroded
-or dilated by one pixel or left as is (probability 1/3 each per frame), regions under 4 pixels dropped, and the
+(unless that would take more than half of it: thin bone echoes stay) or dilated by one pixel or left as is
+(probability 1/3 each per frame), classes under 4 pixels dropped, and the
 confidence the 5 × 5 box-smoothed one-hot of the result. ``"unet"``: the shipped fast U-Net
 (:func:`rus_gym.segmentation.load_segmenter`, about 4 ms per frame on one core), once per step.
 
@@ -161,29 +162,44 @@ FEATURE_NAMES = FEATURES.names
 def label_noise_segmentation(classes: NDArray[np.uint8], visible: NDArray[np.bool_], n_classes: int,
                              rng: np.random.Generator) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
     """The documented noise model standing in for a segmenter (module docstring, "Arguments"): the true class
-    image ``classes`` where ``visible``, each class's region eroded, dilated or kept (1/3 each), regions under 4
-    pixels dropped. Returns ``(labels uint8 (H, W), prob float32 (C, H, W))``."""
+    image ``classes`` where ``visible``; each class eroded (its pixels with a 4-neighbour of another class lost to
+    the background, unless that would take more than half of it), dilated (the 4-neighbours of its pixels taken from the background or an eroded class) or
+    kept, 1/3 each per frame; classes left with under 4 pixels dropped. Returns ``(labels uint8 (H, W), prob
+    float32 (C, H, W))``, the probabilities the 5 × 5 box-smoothed one-hot of the labels."""
     import cv2
 
     pred = np.where(visible, classes, 0).astype(np.uint8)
-    out = np.zeros_like(pred)
-    kernel = np.ones((3, 3), np.uint8)
-    draws = rng.integers(0, 3, n_classes)
-    present = np.bincount(pred.ravel(), minlength=n_classes)
-    for c in range(1, n_classes):
-        if present[c] == 0:
-            continue
-        m = (pred == c).astype(np.uint8)
-        if draws[c] == 1:
-            m = cv2.erode(m, kernel)
-        elif draws[c] == 2:
-            m = cv2.dilate(m, kernel)
-        if int(m.sum()) >= 4:
-            out[(m > 0) & ((out == 0) | (draws[c] == 2))] = c
-    prob = np.empty((n_classes, *out.shape), np.float32)
-    for c in range(n_classes):
-        prob[c] = cv2.blur((out == c).astype(np.float32), (5, 5))
-    return out, prob
+    draw = rng.integers(0, 3, n_classes)
+    draw[0] = 0
+    erode, dilate = draw == 1, draw == 2
+    p = np.pad(pred, 1, mode="edge")
+    nbrs = (p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:])
+    out = pred.copy()
+    if erode.any():
+        edge = (nbrs[0] != pred) | (nbrs[1] != pred) | (nbrs[2] != pred) | (nbrs[3] != pred)
+        out[edge & np.take(erode, pred)] = 0
+        # a thin region (a bone's top echo) is not wiped out: where erosion would take more than half a
+        # class, the class keeps its shape
+        before = np.bincount(pred.ravel(), minlength=n_classes)
+        after = np.bincount(out.ravel(), minlength=n_classes)
+        keep = erode & (2 * after < before)
+        if keep.any():
+            erode = erode & ~keep
+            out = np.where(np.take(keep, pred), pred, out)
+    if dilate.any():
+        free = (out == 0) | np.take(erode, out)
+        for nb in nbrs:
+            take = free & np.take(dilate, nb) & (nb != out)
+            out = np.where(take, nb, out)
+            free &= ~take
+    counts = np.bincount(out.ravel(), minlength=n_classes)
+    small = (counts < 4) & (counts > 0)
+    small[0] = False
+    if small.any():
+        out[np.take(small, out)] = 0
+    onehot = np.eye(n_classes, dtype=np.float32)[out]
+    prob = cv2.blur(onehot, (5, 5)).reshape(*out.shape, n_classes)
+    return out, np.ascontiguousarray(prob.transpose(2, 0, 1))
 
 
 @dataclass
@@ -393,9 +409,8 @@ class MuscleEnv(RusEnv):
         self._n_filled = 0
         self._frame_index = 0
         self._frame_s: dict[int, float] = {}
-        self._pending: dict[int, list[NDArray[np.float64]]] = {}
-        self._pending_occ: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
-        self._surface_points: list[list[NDArray[np.float64]]] = [[] for _ in range(self._n_classes - 1)]
+        self._pending: dict[int, tuple[NDArray[Any], ...]] = {}
+        self._surface_points: list[tuple[NDArray[np.float64], NDArray[np.uint8]]] = []
         self._occupied = np.zeros((self._n_classes - 1, int(np.prod(task.grid_shape))), bool)
         self._forces: list[float] = []
         self._pos_err: list[float] = []
@@ -529,80 +544,65 @@ class MuscleEnv(RusEnv):
         return lab, prob, truth
 
     def _sense(self, record: bool) -> None:
-        from rus_gym.pipeline.muscle_metrics import dice_per_class
-
         task: MuscleTask = self.task
         sc = task.scene
         self._reading = reading = ProbeReading.read(sc, task.sim.probe.n_lines)
-        T_world_probe = sc.T_world_probe()
-        T_body_probe = sc.T_body_world @ T_world_probe
+        T_body_probe = sc.T_body_world @ sc.T_world_probe()
         self._frame = fr = task.sim.render(T_body_probe, reading.coupling, force=reading.force, t=sc.time)
         lab, prob, truth = self._segment(fr)
         C = self._n_classes
-        counts = np.bincount(lab.ravel(), minlength=C)[1:C].astype(np.float64)
+        flat_lab = lab.ravel()
+        counts = np.bincount(flat_lab, minlength=C)[:C].astype(np.float64)
+        p_lab = np.take_along_axis(prob.reshape(C, -1), flat_lab[None].astype(np.int64), 0)[0]
+        sums = np.bincount(flat_lab, weights=p_lab, minlength=C)[:C]
         conf = np.zeros(N_CLASS_SLOTS)
         area = np.zeros(N_CLASS_SLOTS)
-        for c in np.flatnonzero(counts):
-            conf[c] = float(prob[c + 1][lab == c + 1].mean())
-        area[: C - 1] = counts / lab.size
+        on = counts[1:] > 0
+        conf[: C - 1] = np.where(on, sums[1:] / np.maximum(counts[1:], 1.0), 0.0)
+        area[: C - 1] = counts[1:] / flat_lab.size
         self._seg_conf, self._seg_area = conf, area
-        mean_conf = float(conf[: C - 1][counts > 0].mean()) if counts.any() else 0.0
-        dice = dice_per_class(lab, truth, C)
-        self._dice = float(np.nanmean(dice)) if np.isfinite(dice).any() else 0.0
+        mean_conf = float(conf[: C - 1][on].mean()) if on.any() else 0.0
+        # Dice per class from one confusion count (rus_gym.pipeline.muscle_metrics.dice_per_class)
+        conf_m = np.bincount(flat_lab.astype(np.int64) * C + truth.ravel(), minlength=C * C)[: C * C].reshape(C, C)
+        denom = conf_m.sum(axis=1)[1:] + conf_m.sum(axis=0)[1:]
+        present = denom > 0
+        self._dice = float(np.mean(2.0 * np.diag(conf_m)[1:][present] / denom[present])) if present.any() else 0.0
         self._new = 0
         self._recording = record
         if record:
-            self._new = self._mark_coverage(lab, truth, T_body_probe)
-            self._record_frame(lab, T_body_probe, reading.force, mean_conf)
+            self._reconstruct(lab, truth, T_body_probe, reading.force, mean_conf)
         self._law_depth = self._pi.step(reading.force, self.dt, reading.in_contact)
 
-    def _voxels(self, rows: NDArray[np.int64], cols: NDArray[np.int64],
-                T_body_image: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-        task: MuscleTask = self.task
-        px = task.pixel
-        p = (T_body_image[:3, 0] * (cols * px)[:, None] + T_body_image[:3, 1] * (rows * px)[:, None]) \
-            + T_body_image[:3, 3]
-        idx = np.floor((p - task.grid_origin) / VOXEL + 0.5).astype(np.int64)
-        ok = np.all((idx >= 0) & (idx < np.array(task.grid_shape)), axis=1)
-        flat = np.zeros(len(idx), np.int64)
-        if ok.any():
-            flat[ok] = np.ravel_multi_index(tuple(idx[ok].T), task.grid_shape)
-        return flat, ok
-
-    def _mark_coverage(self, lab: NDArray[np.uint8], truth: NDArray[np.uint8],
-                       T_body_probe: NDArray[np.float64]) -> int:
-        """Mark the target voxels this frame segments correctly; returns how many are new."""
-        task: MuscleTask = self.task
-        r, c = np.nonzero((lab == truth) & (lab > 0))
-        if r.size == 0:
-            return 0
-        flat, ok = self._voxels(r, c, T_body_probe @ task.T_probe_image)
-        flat, cls = flat[ok], lab[r[ok], c[ok]]
-        hit = task.target_class[flat] == cls
-        new = np.unique(flat[hit & ~self._filled[flat]])
-        self._filled[new] = True
-        self._n_filled += int(new.size)
-        return int(new.size)
-
-    def _record_frame(self, lab: NDArray[np.uint8], T_body_probe: NDArray[np.float64], force: float,
-                      confidence: float) -> None:
-        """Eq. 3 for a recorded frame: its class outlines (surface points) and regions (occupancy), kept until
-        the local servo accepts the frame (at once without it)."""
-        from rus_gym.pipeline.muscle_metrics import frame_points
+    def _reconstruct(self, lab: NDArray[np.uint8], truth: NDArray[np.uint8], T_body_probe: NDArray[np.float64],
+                     force: float, confidence: float) -> None:
+        """A recorded frame: the target voxels it segments correctly for the first time (coverage), and Eq. 3 for
+        its class outlines (surface points) and regions (occupancy), kept until the local servo accepts the frame
+        (at once without it)."""
+        from rus_gym.pipeline.muscle_metrics import class_outlines
 
         task: MuscleTask = self.task
         k = self._frame_index
         self._frame_index += 1
-        i = self._pose_index()
-        self._frame_s[k] = float(self._s_main[i])
-        T_img = T_body_probe @ task.T_probe_image
+        self._frame_s[k] = float(self._s_main[self._pose_index()])
+        r, c = np.nonzero(lab)
+        cls = lab[r, c]
+        T = T_body_probe @ task.T_probe_image
+        px = task.pixel
+        p = (T[:3, 0] * (c * px)[:, None] + T[:3, 1] * (r * px)[:, None]) + T[:3, 3]
+        idx = np.floor((p - task.grid_origin) / VOXEL + 0.5).astype(np.int64)
+        ok = np.all((idx >= 0) & (idx < np.array(task.grid_shape)), axis=1)
+        flat = np.ravel_multi_index(tuple(idx[ok].T), task.grid_shape) if ok.any() else np.zeros(0, np.int64)
+        cls_ok = cls[ok]
+        good = truth[r[ok], c[ok]] == cls_ok
+        fv = flat[good]
+        hit = (task.target_class[fv] == cls_ok[good]) & ~self._filled[fv]
+        new = np.unique(fv[hit])
+        self._filled[new] = True
+        self._n_filled += int(new.size)
+        self._new = int(new.size)
         invalid = task.invalid_fov | (self._frame.coupling[np.maximum(task.col_line, 0)] < 0.5)[None, :]
-        outlines = frame_points(lab, T_img, task.pixel, self._n_classes, boundary=True, invalid=invalid)
-        self._pending[k] = [outlines[c] for c in range(1, self._n_classes)]
-        rr, cc = np.nonzero(lab > 0)
-        flat, ok = self._voxels(rr, cc, T_img)
-        cls = lab[rr, cc].astype(np.int64) - 1
-        self._pending_occ[k] = (flat[ok], cls[ok])
+        outline = class_outlines(lab, invalid)[r, c]
+        self._pending[k] = (p[outline], cls[outline], flat, cls_ok)
         if self._local is None:
             self._accept(k)
             return
@@ -616,19 +616,26 @@ class MuscleEnv(RusEnv):
             self._accept(check.index)
         else:
             self._pending.pop(check.index, None)
-            self._pending_occ.pop(check.index, None)
             if self._local is not None:
                 self._n_requeued = len(self._local.queue)
 
     def _accept(self, k: int) -> None:
-        pts = self._pending.pop(k, None)
-        if pts is not None:
-            for c, p in enumerate(pts):
-                if len(p):
-                    self._surface_points[c].append(p)
-        occ = self._pending_occ.pop(k, None)
-        if occ is not None:
-            self._occupied[occ[1], occ[0]] = True
+        item = self._pending.pop(k, None)
+        if item is None:
+            return
+        pts, cls, flat, cls_occ = item
+        if len(pts):
+            self._surface_points.append((pts, cls))
+        self._occupied[cls_occ.astype(np.int64) - 1, flat] = True
+
+    def _class_points(self) -> list[NDArray[np.float64]]:
+        """The accepted frames' outline points (body frame) per foreground class."""
+        n = self._n_classes - 1
+        if not self._surface_points:
+            return [np.zeros((0, 3)) for _ in range(n)]
+        pts = np.concatenate([p for p, _ in self._surface_points])
+        cls = np.concatenate([c for _, c in self._surface_points])
+        return [pts[cls == c + 1] for c in range(n)]
 
     def _coverage_fraction(self) -> float:
         return float(self._n_filled / self._n_target)
@@ -709,9 +716,8 @@ class MuscleEnv(RusEnv):
             self._judged(self._local.flush())
         out: dict[str, Any] = {"final_coverage": self._coverage_fraction()}
         all_d: list[NDArray[np.float64]] = []
-        for c, name in enumerate(task.classes[1:]):
+        for c, (name, pts) in enumerate(zip(task.classes[1:], self._class_points())):
             tree = task.surface_trees[c]
-            pts = np.concatenate(self._surface_points[c]) if self._surface_points[c] else np.zeros((0, 3))
             if tree is None or len(pts) == 0:
                 out[f"final_reconstruction_rmse_{name}"] = float("nan")
                 continue
@@ -744,8 +750,7 @@ class MuscleEnv(RusEnv):
         """The accepted frames' class surface points so far (body frame, M×3 per class name)."""
         if self.task is None:
             raise RuntimeError("reconstruction() called before reset()")
-        return {name: (np.concatenate(self._surface_points[c]) if self._surface_points[c] else np.zeros((0, 3)))
-                for c, name in enumerate(self.task.classes[1:])}
+        return dict(zip(self.task.classes[1:], self._class_points()))
 
     def save_force_heat_map(self, out: str | Path) -> Path:
         """Fig. 12 (right) of the episode so far as a PNG (:func:`rus_gym.pipeline.muscle_metrics.force_heat_map`)."""

@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from rus_gym.errors import DegenerateInputError
 
 __all__ = [
+    "class_outlines",
     "dice_per_class",
     "force_heat_map",
     "force_stats",
@@ -42,10 +43,21 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
-def _outline(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    m = np.pad(mask, 1, constant_values=True)  # the image edge is not an outline
-    inner = m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
-    return mask & ~inner
+def class_outlines(classes: ArrayLike, invalid: ArrayLike | None = None) -> NDArray[np.bool_]:
+    """Pixels of the class-index image ``classes`` (H×W, 0 = background) whose class differs from one of their
+    4-neighbours (the image's edge is not an outline), less those touching an ``invalid`` pixel (H×W bool)."""
+    lab = np.asarray(classes)
+    if lab.ndim != 2:
+        raise ValueError(f"classes has shape {lab.shape}; allowed: a 2-D class-index image")
+    p = np.pad(lab, 1, mode="edge")
+    out = (lab > 0) & ((p[:-2, 1:-1] != lab) | (p[2:, 1:-1] != lab) | (p[1:-1, :-2] != lab) | (p[1:-1, 2:] != lab))
+    if invalid is not None:
+        inv = np.asarray(invalid, dtype=bool)
+        if inv.shape != lab.shape:
+            raise ValueError(f"invalid has shape {inv.shape}; allowed: {lab.shape} like classes")
+        q = np.pad(inv, 1, constant_values=False)
+        out &= ~(inv | q[:-2, 1:-1] | q[2:, 1:-1] | q[1:-1, :-2] | q[1:-1, 2:])
+    return out
 
 
 def frame_points(classes: ArrayLike, T_ref_image: ArrayLike, pixel: float | tuple[float, float],
@@ -55,9 +67,9 @@ def frame_points(classes: ArrayLike, T_ref_image: ArrayLike, pixel: float | tupl
     (H×W) as points (M×3) in the reference frame of ``T_ref_image`` (the pose of the image frame: x along the
     columns, y along the rows, pixel ``(v, u)`` at ``(s_x u, s_y v, 0)``).
 
-    ``boundary``: only each region's outline (see the module docstring); ``invalid`` (H×W bool): pixels that
-    cannot show a surface (outside the field of view, uncoupled or shadowed) — outline pixels touching them are
-    left out, as are those on the image's edge."""
+    ``boundary``: only each region's outline (:func:`class_outlines`: pixels next to another class or the
+    background); ``invalid`` (H×W bool): pixels that cannot show a surface (outside the field of view,
+    uncoupled or shadowed) — outline pixels touching them are left out, as are those on the image's edge."""
     lab = np.asarray(classes)
     if lab.ndim != 2:
         raise ValueError(f"classes has shape {lab.shape}; allowed: a 2-D class-index image")
@@ -67,23 +79,11 @@ def frame_points(classes: ArrayLike, T_ref_image: ArrayLike, pixel: float | tupl
     sx, sy = (float(pixel), float(pixel)) if np.isscalar(pixel) else (float(pixel[0]), float(pixel[1]))  # type: ignore[index, arg-type]
     if not (sx > 0 and sy > 0):
         raise ValueError(f"pixel={pixel!r}; allowed: positive pixel size(s) in m")
-    bad = None
-    if boundary and invalid is not None:
-        inv = np.asarray(invalid, dtype=bool)
-        if inv.shape != lab.shape:
-            raise ValueError(f"invalid has shape {inv.shape}; allowed: {lab.shape} like classes")
-        p = np.pad(inv, 1, constant_values=False)
-        bad = inv | p[:-2, 1:-1] | p[2:, 1:-1] | p[1:-1, :-2] | p[1:-1, 2:]
-    out: dict[int, FloatArray] = {}
-    for c in range(1, int(n_classes)):
-        m = lab == c
-        if boundary:
-            m = _outline(m)
-            if bad is not None:
-                m &= ~bad
-        r, col = np.nonzero(m)
-        out[c] = (T[:3, 0] * (col * sx)[:, None] + T[:3, 1] * (r * sy)[:, None]) + T[:3, 3]
-    return out
+    m = class_outlines(lab, invalid) if boundary else lab > 0
+    r, col = np.nonzero(m)
+    cls = lab[r, col]
+    pts = (T[:3, 0] * (col * sx)[:, None] + T[:3, 1] * (r * sy)[:, None]) + T[:3, 3]
+    return {c: pts[cls == c] for c in range(1, int(n_classes))}
 
 
 def label_surface_points(mask: ArrayLike, origin: ArrayLike, spacing: float | ArrayLike) -> FloatArray:
