@@ -104,6 +104,9 @@ ROI_VOXEL: Final = 0.008
 """ARUS II-D: voxel size of the down-sampling, m."""
 TRAJECTORY_SPACING: Final = 0.0005
 """ARUS II-D: consecutive trajectory poses are 0.5 mm apart."""
+ELBOW_CLEARANCE: Final = 0.03
+"""On a human forearm the markers start this far distal of the elbow keypoint (m; our choice): the skin over
+the elbow is steep and bumpy."""
 
 
 # ======================================================================================================
@@ -403,6 +406,8 @@ def arus_trajectory(
     x_axis: ArrayLike | None = None,
     direction: ArrayLike | None = None,
     normal_smoothing: float = 0.005,
+    max_tilt_deg: float = 25.0,
+    normal_radius: float = 0.015,
 ) -> FloatArray:
     """ARUS II-D: the scan trajectory over ``roi`` as an ``N × 7`` array ``[x, y, z, qx, qy, qz, qw]``.
 
@@ -414,7 +419,11 @@ def arus_trajectory(
     along the object's centreline from end to end less ``end_margin``. Normals are smoothed along the path
     with a Gaussian of σ = ``normal_smoothing`` (m; 0: none). Quaternion order x, y, z, w, hemisphere-
     continuous (module docstring). ``direction``: the centreline path runs toward it (default: along the
-    ROI's long axis as :func:`arus_roi` orients it)."""
+    ROI's long axis as :func:`arus_roi` orients it). ``max_tilt_deg``: the path is cut to its longest stretch
+    where the surface normal is within this angle of the table's (the rounded ends of a forearm or phantom
+    would otherwise tilt the probe by 30° and more; our choice: 25°). ``normal_radius``: the normals come from
+    a weighted plane fit to the ROI points within this radius of each path point (m; 0: the mesh's vertex
+    normals) — near the mesh's border, where the triangles are long and thin, the vertex normals tilt."""
     from scipy.ndimage import gaussian_filter1d
 
     if not isinstance(roi, Roi):
@@ -448,6 +457,8 @@ def arus_trajectory(
     top = float(np.max((roi.points - roi.centre) @ n)) + 0.05
     origins = roi.centre + ab[:, :1] * roi.long_axis + ab[:, 1:] * roi.cross_axis + top * n
     pos, nrm, hit = _raycast_mesh(roi.mesh, origins, -n)
+    if normal_radius > 0 and hit.any():
+        nrm[hit] = _pca_normals(roi.points, pos[hit], float(normal_radius), n)
     if hit.sum() < 2:
         raise DegenerateInputError(
             "roi: the path misses the surface mesh" + (" (check the waypoints)" if waypoints is not None else "")
@@ -462,9 +473,21 @@ def arus_trajectory(
         # the chords between equal-arc samples shorter than ``spacing``
         step = float(np.linalg.norm(pos[-1] - pos[0])) / (len(pos) - 1)
         sig = float(normal_smoothing) / max(step, 1e-9)
-        pos = gaussian_filter1d(pos, sig, axis=0, mode="nearest")
+        # smooth the deviation from the end-to-end chord (zero at both ends), so the path keeps its ends
+        u = np.linspace(0.0, 1.0, len(pos))[:, None]
+        chord = pos[:1] + u * (pos[-1:] - pos[:1])
+        pos = chord + gaussian_filter1d(pos - chord, sig, axis=0, mode="constant")
         nrm = gaussian_filter1d(nrm, sig, axis=0, mode="nearest")
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    flat = nrm @ n >= np.cos(np.radians(float(max_tilt_deg)))
+    if not flat.any():
+        raise DegenerateInputError(
+            f"roi: the surface along the path is tilted beyond max_tilt_deg={max_tilt_deg} everywhere"
+        )
+    runs = np.flatnonzero(np.diff(np.concatenate([[0], flat.astype(np.int8), [0]])))
+    starts, ends = runs[::2], runs[1::2]
+    k = int(np.argmax(ends - starts))
+    pos, nrm = pos[starts[k]:ends[k]], nrm[starts[k]:ends[k]]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
     if arc[-1] < 2 * ds:
         raise DegenerateInputError(
@@ -486,6 +509,28 @@ def arus_trajectory(
     y = np.cross(z, x)
     R = np.stack([x, y, z], axis=2)
     return np.concatenate([P, _quats(R)], axis=1)
+
+
+def _pca_normals(cloud: FloatArray, at: FloatArray, radius: float, up: FloatArray) -> FloatArray:
+    """Unit normals (oriented to ``up``) of the least-squares plane through the cloud points within ``radius``
+    of each query point (Gaussian weights, σ = radius / 2; at least the 6 nearest points)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(cloud)
+    k = int(min(len(cloud), 32))
+    d, idx = tree.query(at, k=k)
+    d = np.atleast_2d(d)
+    idx = np.atleast_2d(idx)
+    w = np.exp(-0.5 * (d / (0.5 * radius)) ** 2)
+    w[:, 6:] *= d[:, 6:] <= radius
+    nb = cloud[idx]
+    cen = np.einsum("nk,nkd->nd", w, nb) / w.sum(axis=1, keepdims=True)
+    rel = nb - cen[:, None, :]
+    cov = np.einsum("nk,nki,nkj->nij", w, rel, rel)
+    _, vec = np.linalg.eigh(cov)
+    nrm = vec[:, :, 0]
+    nrm *= np.where(nrm @ up < 0, -1.0, 1.0)[:, None]
+    return np.asarray(nrm)
 
 
 def _nn_spacing(points: FloatArray) -> FloatArray:
@@ -554,9 +599,9 @@ def _forearm_half_widths(scene: Scene, centre_b: FloatArray, a: FloatArray, b: F
 
 def scene_fiducials(scene: Scene, margin: float = 0.01) -> FloatArray:
     """Where the four ARUS markers go in ``scene`` (4×3, world, on the couch/table top): around the left
-    forearm of a human subject (from the elbow and wrist keypoints, the forearm's width from the skin height
-    map), around the whole object for a bench phantom (its footprint ≥ 1 cm high on the table), widened by
-    ``margin`` (m) on every side."""
+    forearm of a human subject (from :data:`ELBOW_CLEARANCE` distal of the elbow keypoint to the wrist, the
+    forearm's width from the skin height map), around the whole object for a bench phantom (its footprint
+    ≥ 1 cm high on the table), widened by ``margin`` (m) on every side."""
     Tb = scene.T_world_body
     kp = scene.keypoints
     if kp is not None and np.all(np.isfinite(kp[[7, 9]])):
@@ -567,10 +612,11 @@ def scene_fiducials(scene: Scene, margin: float = 0.01) -> FloatArray:
         b2 = np.array([-a2[1], a2[0]])
         mid = 0.5 * (e + w)
         h_minus, h_plus = _forearm_half_widths(scene, mid, a2, b2, L)
-        c2 = mid[:2] + 0.5 * (h_plus - h_minus) * b2
+        # from ELBOW_CLEARANCE distal of the elbow (the skin over the elbow is steep and bumpy) to the wrist
+        c2 = mid[:2] + 0.5 * (h_plus - h_minus) * b2 + 0.5 * ELBOW_CLEARANCE * a2
         centre_b = np.array([c2[0], c2[1], 0.0])
         axis_b = np.array([a2[0], a2[1], 0.0])
-        length, width = L + 2 * margin, h_minus + h_plus + 2 * margin
+        length, width = L - ELBOW_CLEARANCE + 2 * margin, h_minus + h_plus + 2 * margin
     else:
         hm = scene.heightmap
         mask = hm.z >= OBJECT_MIN_HEIGHT
