@@ -1,9 +1,14 @@
 """Command line: ``python -m rus_gym.anatomy show ID|PHANTOM --out fig.png``, ``… params ID`` and ``… check``.
 
-``build`` builds and plans them into the disk cache without resetting (before a long training run);
+``build`` builds and plans them into the disk cache without resetting (before a long training run), in
+``--workers`` local processes or, with ``--backend ray [--address ADDR]``, as Ray tasks on a cluster (each
+node writes the cache path it sees: a shared file system, or run ``build`` once per node); the first load of
+a built volume writes its memory-mapped copy, which every later process of the machine maps read-only
+(:mod:`rus_gym.anatomy.cache`);
 ``import-ct CT.nii.gz [--labels MAP.nii.gz] --out DIR`` imports a CT as a subject directory
 (:mod:`rus_gym.anatomy.ct`); ``cache info`` tells the cache's size per kind and
-``cache prune [--kind K] [--older-than-days D]`` frees it.
+``cache prune [--kind K] [--older-than-days D]`` frees it (``--kind mapped``: only the memory-mapped copies,
+rewritten from their entries on the next load).
 
 ``show`` draws the skin height map with the keypoints and label slices through the heart, liver and
 kidneys (phantoms: through the block); ``params`` prints a subject's parameters (lengths in mm, angles
@@ -17,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     acc.add_argument("--out", default=None, help="JSON path for the per-subject figures")
     ca = sub.add_parser("cache", help="the disk cache: info, or prune")
     ca.add_argument("action", choices=["info", "prune"])
-    ca.add_argument("--kind", default="all", help="all, anatomy or plans (prune)")
+    ca.add_argument("--kind", default="all", help="all, anatomy, plans or mapped (prune)")
     ca.add_argument("--older-than-days", type=float, default=None, help="prune only entries unused this long")
     ca.add_argument("--dry-run", action="store_true", help="prune: say what would go, delete nothing")
     args = ap.parse_args(argv)
@@ -94,7 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"{name}_deg = {np.rad2deg(float(value)):.1f}")
                 else:
                     print(f"{name} = {value}")
-    except (UnknownNameError, ValueError, TypeError, FileNotFoundError) as exc:
+    except (UnknownNameError, ValueError, TypeError, FileNotFoundError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
@@ -107,7 +113,11 @@ def _subject_set_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", action="append", default=None, metavar="ID",
                    help="env id (repeatable; default: every env of the suite that plans per subject)")
     p.add_argument("--sample", type=int, default=None, help="K subjects spread evenly over the split")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: the machine's cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: the machine's cores; ray: the cluster's CPUs)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: worker processes here; ray: Ray tasks (pip install -e .[distributed])")
+    p.add_argument("--address", default=None, help="ray: a running cluster (auto or HOST:PORT; default: local)")
     p.add_argument("--out", default=None, help="JSON summary path (default: <command>_<split>.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -118,11 +128,97 @@ def _check(args: argparse.Namespace) -> int:
 
     ids = [int(x) for x in args.subjects.split(",") if x.strip()] if args.subjects else None
     out = args.out or f"{args.cmd}_{args.split if ids is None else 'subjects'}.json"
-    doc = run_check(args.split, args.env, subjects=ids, sample=args.sample, workers=args.workers, out=out,
-                    progress=not args.no_progress, reset=args.cmd == "check")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"workers={args.workers!r} is invalid; allowed: an integer >= 1")
+    if args.backend == "ray":
+        doc = _check_ray(args, ids, out)
+    else:
+        doc = run_check(args.split, args.env, subjects=ids, sample=args.sample, workers=args.workers, out=out,
+                        progress=not args.no_progress, reset=args.cmd == "check")
     print_summary(doc)
     print(f"wrote {out}")
     return 1 if doc["n_failed"] else 0
+
+
+RAY_EXTRA = "pip install -e .[distributed]"
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def _ray(address: str | None, workers: int | None) -> Any:
+    """Ray, joined to ``address`` or started locally with ``workers`` CPUs; one BLAS thread per worker, the
+    project on the workers' import path and this process's cache settings (``RUS_GYM_*``)."""
+    import os
+    from pathlib import Path
+
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError(f"--backend ray needs Ray, which is not installed; install the optional extra: "
+                          f"{RAY_EXTRA}, or use --backend local") from exc
+    if not ray.is_initialized():
+        root = str(Path(__file__).resolve().parents[2])
+        env_vars = {**dict.fromkeys(_THREAD_VARS, "1"),
+                    "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p),
+                    **{k: v for k, v in os.environ.items() if k.startswith("RUS_GYM_")}}
+        kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env_vars}, "include_dashboard": False,
+                                  "log_to_driver": False, "configure_logging": False}
+        if address is not None:
+            kwargs["address"] = address
+        elif workers is not None:
+            kwargs["num_cpus"] = workers
+        ray.init(**kwargs)
+    return ray
+
+
+def _check_one(env_id: str, subject: int, reset: bool) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    from rus_gym.envs.check import check_subject
+
+    return asdict(check_subject(env_id, subject, reset))
+
+
+def _check_ray(args: argparse.Namespace, ids: list[int] | None, out: str) -> dict[str, Any]:
+    """``check``/``build`` with each (env, subject) a Ray task; the same summary as the local backend."""
+    import json
+    import time
+
+    from tqdm import tqdm
+
+    from rus_gym.envs.base import resolve_subjects
+    from rus_gym.envs.check import SubjectCheck, rus_env_ids, sample_ids, split_ids, summary
+    from rus_gym.errors import check_choice
+    from rus_gym.files import write_atomic
+
+    known = rus_env_ids()
+    envs = list(args.env) if args.env else known
+    for e in envs:
+        check_choice("env", e, known)
+    subjects = sample_ids(resolve_subjects(ids) if ids else split_ids(args.split), args.sample)
+    ray = _ray(args.address, args.workers)
+    task = ray.remote(num_cpus=1)(_check_one)
+    reset = args.cmd == "check"
+    t0 = time.perf_counter()
+    jobs = [(e, int(s)) for e in envs for s in subjects]
+    limit = args.workers or max(int(ray.cluster_resources().get("CPU", 1)), 1)
+    rows: dict[tuple[str, int], SubjectCheck] = {}
+    pending: dict[Any, tuple[str, int]] = {}
+    queue = list(jobs)
+    with tqdm(total=len(jobs), desc=args.cmd, unit="subject", disable=args.no_progress) as bar:
+        while queue or pending:
+            while queue and len(pending) < 2 * limit:  # a bounded window: the driver does not hold 1,000 refs
+                job = queue.pop(0)
+                pending[task.remote(job[0], job[1], reset)] = job
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                rows[pending.pop(ref)] = SubjectCheck(**ray.get(ref))
+                bar.update(1)
+                bar.set_postfix_str(f"{sum(not r.ok for r in rows.values())} failed")
+    doc = summary([rows[j] for j in jobs], split=args.split if not ids else "explicit", workers=limit,
+                  wall_s=time.perf_counter() - t0)
+    doc["backend"] = "ray"
+    write_atomic(out, json.dumps(doc, indent=1) + "\n")
+    return doc
 
 
 def _import_ct(args: argparse.Namespace) -> int:
@@ -174,6 +270,7 @@ def _ct_accuracy(args: argparse.Namespace) -> int:
 
 
 def _cache(args: argparse.Namespace) -> int:
+    from rus_gym.anatomy.cache import mapped_budget_bytes, mapped_files, prune_mapped
     from rus_gym.envs.check import cache_summary, prune_cache
 
     if args.action == "info":
@@ -181,6 +278,23 @@ def _cache(args: argparse.Namespace) -> int:
         print(f"cache root: {doc['root']}  ({doc['bytes'] / 1e6:.1f} MB in all)")
         for kind, k in sorted(doc["kinds"].items()):
             print(f"  {kind:<16} {int(k['files']):6d} files  {k['bytes'] / 1e6:9.1f} MB")
+        mapped = mapped_files()
+        print(f"  memory-mapped copies (in anatomy) {len(mapped)} files  "
+              f"{sum(n for _, n, _ in mapped) / 1e6:.1f} MB of a {mapped_budget_bytes() / 1e9:.1f} GB budget")
+        return 0
+    if args.kind == "mapped":
+        if args.dry_run:
+            age = None if args.older_than_days is None else args.older_than_days * 86400.0
+            import time
+
+            gone = [(p, n) for p, n, used in mapped_files() if age is None or time.time() - used > age]
+            files, nbytes = len(gone), sum(n for _, n in gone)
+        elif args.older_than_days is None:
+            files, nbytes = prune_mapped(0)
+        else:
+            files, nbytes = prune_mapped(1 << 62, older_than_s=args.older_than_days * 86400.0)
+        verb = "would remove" if args.dry_run else "removed"
+        print(f"{verb} {files} memory-mapped copies ({nbytes / 1e6:.1f} MB); they are rewritten on the next load")
         return 0
     files, nbytes = prune_cache(args.kind, args.older_than_days, dry_run=args.dry_run)
     verb = "would remove" if args.dry_run else "removed"
