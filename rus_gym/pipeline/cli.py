@@ -4,6 +4,9 @@
 --out plan.json`` — the planning stage (:func:`rus_gym.pipeline.plan_cardiac`); the poses come out in the
 input cloud's frame, in metres and degrees (stated in the file).
 
+``python -m rus_gym.pipeline handeye …``, ``… us-calib …``, ``… arus-plan …`` — ARUS calibration and planning
+(:mod:`rus_gym.pipeline.arus_cli`).
+
 ``python -m rus_gym.pipeline isc --video echo.mp4 --out angles.csv`` — the image steering control
 (Tang Algorithm 1) on every frame of a video: steering angle Φ (degrees), μ0, a, b per frame.
 
@@ -31,6 +34,7 @@ import numpy as np
 
 from rus_gym.errors import CorruptFileError, RusGymError, check_choice
 from rus_gym.files import write_atomic
+from rus_gym.pipeline.arus_cli import add_arus_commands
 
 __all__ = ["load_cloud", "load_keypoints", "load_view_priors", "main", "read_video_gray"]
 
@@ -226,6 +230,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m rus_gym.pipeline", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
+    add_arus_commands(sub)
     p = sub.add_parser("plan-cardiac", help="Tang 2.2-2.3: ROI, NURBS scan paths and probe poses")
     p.add_argument("--cloud", required=True, help="raw body cloud (.ply/.pcd/.xyz/.npy)")
     p.add_argument("--keypoints", required=True, help="JSON with A, B, C, D in the cloud's frame")
