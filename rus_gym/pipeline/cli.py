@@ -15,6 +15,12 @@ input cloud's frame, in metres and degrees (stated in the file).
 ``images`` (N×H×W), ``T_ref_image`` (N×4×4 poses of the image planes, m; pixel (u, v) at (s_x·u, s_y·v, 0)) and
 ``spacing`` (s_x, s_y in m); the NIfTI file carries the voxel spacing and origin in mm.
 
+``python -m rus_gym.pipeline csa --robot ur3_mobile [--targets …] --out lut.json`` — the MORUSS
+configuration-space analysis (:mod:`rus_gym.pipeline.csa`): one base pose b* per target in the atlas frame.
+``python -m rus_gym.pipeline explore --cloud room.ply [--targets liver …] --out body.json`` — couch plane and
+body frame of a cloud with z up (:func:`rus_gym.pipeline.moruss.segment_body`), optionally the registered
+atlas structures.
+
 Keypoint file: JSON with ``A``, ``B``, ``C``, ``D`` (left shoulder, right shoulder, left hip, right hip; the
 long names ``left_shoulder`` … are accepted too) as ``[x, y, z]`` in the cloud's frame, and an optional
 ``"units": "m" | "mm"`` (default m). Bad input ends with exit status 2 and a message naming the problem.
@@ -227,6 +233,56 @@ def _reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _csa(args: argparse.Namespace) -> int:
+    from rus_gym.anatomy.atlas import atlas, phantom_atlas
+    from rus_gym.pipeline.csa import capability_map, csa, save_lut
+
+    a = phantom_atlas() if args.atlas == "moruss_body" else atlas()
+    targets = args.targets or (["liver", "heart", "femoral_vein_left"] if args.atlas == "moruss_body" else
+                               ["liver", "kidney_right", "kidney_left", "femur_right", "femur_left"])
+    cmap = capability_map(args.robot)
+    lut: dict[str, Any] = {}
+    meta: dict[str, Any] = {"tool": "rus_gym.pipeline csa", "robot": args.robot, "atlas": args.atlas,
+                            "grid_m": args.grid_mm * 1e-3, "n_orientations": args.n_orientations,
+                            "gamma": args.gamma, "w_m": args.w_m, "w_r": args.w_r, "per_target": {}}
+    for t in targets:
+        r = csa(a, t, robot=args.robot, grid=args.grid_mm * 1e-3, n_orientations=args.n_orientations,
+                gamma=args.gamma, w_m=args.w_m, w_r=args.w_r, cmap=cmap)
+        lut[t] = r.b_star
+        i = r.b_star_index
+        meta["per_target"][t] = {"coverage": float(r.coverage[i]), "max_coverage": float(r.coverage.max()),
+                                 "manipulability": float(r.manipulability[i]),
+                                 "robustness_m": float(r.robustness[i]), "seconds": round(r.seconds, 2)}
+        print(f"{t}: b* = ({r.b_star[0]:+.3f} m, {r.b_star[1]:+.3f} m, {np.rad2deg(r.b_star[2]):.0f} deg), "
+              f"C = {100 * r.coverage[i]:.1f} % (max {100 * r.coverage.max():.1f} %), R = "
+              f"{1e3 * r.robustness[i]:.0f} mm, {r.seconds:.1f} s")
+    save_lut(args.out, lut, meta=meta)
+    print(f"wrote {args.out}: {len(lut)} targets")
+    return 0
+
+
+def _explore(args: argparse.Namespace) -> int:
+    from rus_gym.anatomy.atlas import atlas
+    from rus_gym.pipeline.moruss import register_atlas, segment_body
+
+    ex = segment_body(load_cloud(args.cloud, args.cloud_units))
+    doc: dict[str, Any] = {"tool": "rus_gym.pipeline explore", "inputs": {"cloud": str(args.cloud)},
+                           "units": "m", "couch_plane": ex.couch_plane.tolist(),
+                           "T_cloud_body": ex.T_world_body.tolist(), "body_points": len(ex.body_points)}
+    if args.targets:
+        reg = register_atlas(atlas(), ex)
+        doc["T_cloud_atlas"] = reg.T_world_atlas.tolist()
+        doc["scale"] = reg.scale
+        doc["fitness"] = reg.fitness
+        doc["inlier_rmse_m"] = reg.inlier_rmse
+        doc["structures"] = {t: {"centroid": reg.structure(t).mean(axis=0).tolist(),
+                                 "min": reg.structure(t).min(axis=0).tolist(),
+                                 "max": reg.structure(t).max(axis=0).tolist()} for t in args.targets}
+    write_atomic(args.out, json.dumps(doc, indent=1))
+    print(f"wrote {args.out}: {len(ex.body_points)} body points")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m rus_gym.pipeline", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -268,6 +324,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--voxel-mm", type=float, default=0.2, help="voxel edge (mm)")
     r.add_argument("--margin-mm", type=float, default=0.0, help="grid margin around the frames (mm)")
     r.set_defaults(func=_reconstruct)
+    c = sub.add_parser("csa", help="MORUSS II-B: configuration-space analysis -> base-pose LUT (JSON)")
+    c.add_argument("--robot", default="ur3_mobile", choices=["ur3_mobile"])
+    c.add_argument("--atlas", default="mean", choices=["mean", "moruss_body"],
+                   help="mean: the mean-subject atlas; moruss_body: the lab phantom's atlas")
+    c.add_argument("--targets", nargs="*", default=None, help="structures (default: the paper's for the atlas)")
+    c.add_argument("--out", required=True, help="LUT JSON to write")
+    c.add_argument("--grid-mm", type=float, default=50.0, help="floor grid (mm)")
+    c.add_argument("--n-orientations", type=int, default=8, help="base headings")
+    c.add_argument("--gamma", type=float, default=0.95, help="coverage threshold of the valid set")
+    c.add_argument("--w-m", type=float, default=0.5, help="weight of the normalised manipulability")
+    c.add_argument("--w-r", type=float, default=0.5, help="weight of the normalised robustness")
+    c.set_defaults(func=_csa)
+    e = sub.add_parser("explore", help="MORUSS II-C-1/2: couch plane, body frame (+ atlas registration)")
+    e.add_argument("--cloud", required=True, help="room/body cloud with z up (.ply/.pcd/.xyz/.npy)")
+    e.add_argument("--cloud-units", default="m", choices=sorted(UNIT_SCALE))
+    e.add_argument("--targets", nargs="*", default=[], help="atlas structures to locate in the cloud")
+    e.add_argument("--out", required=True, help="JSON to write")
+    e.set_defaults(func=_explore)
     return ap
 
 

@@ -39,8 +39,13 @@ base frame and cached on disk: because the UR's first joint turns the whole arm 
 beam direction seen from the position's azimuth; the map is a 4-D table ``(r, z, cos(dir elevation),
 dir azimuth)`` filled by forward kinematics (vectorised numpy, the pinocchio model's joint placements) of a
 scrambled Sobol sample of the remaining joints (shoulder lift, elbow, wrist 1, wrist 2), storing per cell the
-largest manipulability reached. Each base pose then transforms the ROI windows into the arm frame and looks
-them up (vectorised). :func:`ik_agreement` checks the map against per-pose DLS IK (:func:`rus_gym.world.ik_dls`).
+largest manipulability reached; then the cells on the reachable set's boundary and their empty neighbours are
+decided by IK at the cell centre (batched damped least squares in numba, seeded from the cell's or a
+neighbour's sample, 1 mm / 0.01 rad), repeated while the set grows — so a cell is reachable iff its centre is.
+Each base pose then transforms the ROI windows into the arm frame and looks them up (vectorised).
+:func:`ik_agreement` checks the map against per-pose DLS IK (:func:`rus_gym.world.ik_dls`, pinocchio): 99 % equal
+verdicts on 400 random (valid base pose × ROI window) pairs of the liver with the default map
+(8.4 M samples, 15 mm, 24 × 48 direction bins; built once in ≈ 45 s of CPU and cached).
 """
 
 from __future__ import annotations
@@ -74,6 +79,7 @@ __all__ = [
     "CapabilityMap",
     "CsaResult",
     "UsWindow",
+    "arm_frame_windows",
     "capability_map",
     "csa",
     "csa_lut",
@@ -342,6 +348,7 @@ def capability_map(
     n_psi: int = 48,
     cache: bool | str | Path | None = True,
     seed: int = 0,
+    refine_passes: int = 4,
 ) -> CapabilityMap:
     """The arm's capability map (see :class:`CapabilityMap`), built once and cached under the rus_gym cache
     directory (``<cache>/capability/``, keyed by :data:`CAPABILITY_VERSION` and the arguments).
@@ -356,7 +363,8 @@ def capability_map(
     check_range("position_step", position_step, 0.002, 0.1, "m")
     check_range("n_u", n_u, 2, 256)
     check_range("n_psi", n_psi, 2, 512)
-    key = f"{robot}-{probe}-{CAPABILITY_VERSION}-n{int(n_samples)}-s{position_step:.4f}-u{n_u}-p{n_psi}-r{seed}"
+    key = (f"{robot}-{probe}-{CAPABILITY_VERSION}-n{int(n_samples)}-s{position_step:.4f}-u{n_u}-p{n_psi}"
+           f"-r{seed}-f{refine_passes}")
     path: Path | None = None
     if cache:
         root = cache_dir(None if cache is True else Path(cache))
@@ -379,6 +387,10 @@ def capability_map(
                           int(n_samples), chain.T_platform_arm)
     from scipy.stats import qmc
 
+    # 1. forward-kinematics sampling: per cell the best manipulability and its configuration (turned about
+    #    the first joint so that the probe lies at azimuth 0, the plane the cell centres are taken in)
+    nj = len(chain.axes)
+    seeds = np.zeros((w.size, nj), dtype=np.float32)
     sob = qmc.Sobol(d=4, scramble=True, seed=seed)
     lo = np.maximum(chain.lower[1:5], -np.pi)
     hi = np.minimum(chain.upper[1:5], np.pi)
@@ -387,21 +399,195 @@ def capability_map(
     while done < n_samples:
         k = min(chunk, n_samples - done)
         u = sob.random(k)
-        q = np.zeros((k, len(chain.axes)))
+        q = np.zeros((k, nj))
         q[:, 1:5] = lo + u * (hi - lo)
         p, a, wq = _fk(chain, q)
+        q[:, 0] = -np.arctan2(p[:, 1], p[:, 0])
         idx, ok = table.cells(p, a)
-        idx, wq = idx[ok], wq[ok].astype(np.float32)
+        idx, wq, q = idx[ok], wq[ok].astype(np.float32), q[ok]
         order = np.lexsort((-wq, idx))
-        idx, wq = idx[order], wq[order]
+        idx, wq, q = idx[order], wq[order], q[order]
         first = np.ones(len(idx), dtype=bool)
         first[1:] = idx[1:] != idx[:-1]
-        sel = idx[first]
-        w[sel] = np.maximum(w[sel], wq[first])
+        sel, wsel, qsel = idx[first], wq[first], q[first]
+        better = wsel > w[sel]
+        w[sel[better]] = wsel[better]
+        seeds[sel[better]] = qsel[better]
         done += k
+    # 2. cell-centre verdicts by IK (numba DLS, 1 mm / 0.01 rad) on the reachable set's boundary: boundary
+    #    cells from their own sample's configuration, empty neighbours from a reachable neighbour's, repeated
+    #    while the set grows — so a cell is reachable iff its centre is (not: iff some sample fell in it)
+    shape4 = (nr, nz, n_u, n_psi)
+    centres_p, centres_a = _cell_centres(table)
+    checked = np.zeros(w.size, dtype=bool)
+    for _ in range(refine_passes):
+        filled = (w >= 0).reshape(shape4)
+        grow = _dilate4(filled)
+        boundary = (filled & _dilate4(~filled)).reshape(-1) & ~checked
+        frontier = (grow & ~filled).reshape(-1) & ~checked
+        if not boundary.any() and not frontier.any():
+            break
+        # frontier cells take the configuration of their best reachable neighbour
+        fidx = np.flatnonzero(frontier)
+        nb_best = np.full(len(fidx), -1, dtype=np.intp)
+        nb_w = np.full(len(fidx), -1.0, dtype=np.float32)
+        sub = np.unravel_index(fidx, shape4)
+        for axis in range(4):
+            for step in (-1, 1):
+                nsub = list(sub)
+                nsub[axis] = sub[axis] + step
+                if axis == 3:
+                    nsub[axis] = nsub[axis] % shape4[3]
+                    okn = np.ones(len(fidx), dtype=bool)
+                else:
+                    okn = (nsub[axis] >= 0) & (nsub[axis] < shape4[axis])
+                    nsub[axis] = np.clip(nsub[axis], 0, shape4[axis] - 1)
+                nflat = np.ravel_multi_index(tuple(nsub), shape4)
+                wn = np.where(okn, w[nflat], -1.0)
+                upd = wn > nb_w
+                nb_w[upd] = wn[upd]
+                nb_best[upd] = nflat[upd]
+        bidx = np.flatnonzero(boundary)
+        todo = np.concatenate([bidx, fidx[nb_best >= 0]])
+        q0 = np.concatenate([seeds[bidx], seeds[nb_best[nb_best >= 0]]]).astype(np.float64)
+        q, ok_ik, w_ik = _ik_kernel(np.ascontiguousarray(chain.placements), np.array(chain.axes, dtype=np.int64),
+                                    np.ascontiguousarray(chain.M_probe), centres_p[todo], centres_a[todo], q0,
+                                    chain.lower, chain.upper, 40, 1e-3, 1e-2)
+        w[todo] = np.where(ok_ik, w_ik, -1.0).astype(np.float32)
+        seeds[todo[ok_ik]] = q[ok_ik]
+        checked[todo] = True
     if path is not None:
         table.save(path)
     return table
+
+
+def _cell_centres(table: CapabilityMap) -> tuple[FloatArray, FloatArray]:
+    """Probe position (at azimuth 0) and beam direction of every cell centre, flat (C, 3) each."""
+    nr, nz, nu, npsi = table.shape
+    r = (np.arange(nr) + 0.5) * table.position_step
+    z = table.z0 + (np.arange(nz) + 0.5) * table.position_step
+    u = -1.0 + (np.arange(nu) + 0.5) * 2.0 / nu
+    psi = -np.pi + (np.arange(npsi) + 0.5) * 2 * np.pi / npsi
+    R, Z, U, PSI = np.meshgrid(r, z, u, psi, indexing="ij")
+    p = np.stack([R.ravel(), np.zeros(R.size), Z.ravel()], axis=1)
+    s = np.sqrt(1.0 - U.ravel() ** 2)
+    a = np.stack([s * np.cos(PSI.ravel()), s * np.sin(PSI.ravel()), U.ravel()], axis=1)
+    return p, a
+
+
+def _dilate4(mask: BoolArray) -> BoolArray:
+    """Dilation of a 4-D mask by its 8 face neighbours, periodic in the last axis."""
+    out = mask.copy()
+    for axis in range(3):
+        sl_a = [slice(None)] * 4
+        sl_b = [slice(None)] * 4
+        sl_a[axis], sl_b[axis] = slice(1, None), slice(None, -1)
+        out[tuple(sl_a)] |= mask[tuple(sl_b)]
+        out[tuple(sl_b)] |= mask[tuple(sl_a)]
+    out |= np.roll(mask, 1, axis=3) | np.roll(mask, -1, axis=3)
+    return out
+
+
+@numba.njit(cache=True)
+def _ik_kernel(
+    placements: FloatArray, axes: NDArray[np.int64], M_probe: FloatArray, p_t: FloatArray, a_t: FloatArray,
+    q0: FloatArray, lower: FloatArray, upper: FloatArray, max_iter: int, tol_p: float, tol_a: float,
+) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
+    """Damped least-squares IK (the law of :func:`rus_gym.world.ik_dls`) of probe position + beam direction
+    (5-D task, roll free) for each target; returns joints, convergence and Yoshikawa manipulability."""
+    n, nj = q0.shape
+    q_out = q0.copy()
+    ok = np.zeros(n, dtype=np.bool_)
+    w_out = np.zeros(n)
+    origins = np.empty((nj, 3))
+    zs = np.empty((nj, 3))
+    J = np.empty((6, nj))
+    JJ = np.empty((6, 6))
+    R = np.zeros((4, 4))
+    T = np.empty((4, 4))
+    U = np.empty((4, 4))
+    e = np.empty(6)
+    for k in range(n):
+        q = q_out[k]
+        for it in range(max_iter + 1):
+            T[:, :] = placements[0]
+            for i in range(nj):
+                if i:
+                    _mul4(T, placements[i], U)
+                    T[:, :] = U
+                ax = axes[i]
+                for r in range(3):
+                    origins[i, r] = T[r, 3]
+                    zs[i, r] = T[r, ax]
+                c, s = np.cos(q[i]), np.sin(q[i])
+                R[:, :] = 0.0
+                R[3, 3] = 1.0
+                R[ax, ax] = 1.0
+                ii, jj = (ax + 1) % 3, (ax + 2) % 3
+                R[ii, ii] = c
+                R[jj, jj] = c
+                R[ii, jj] = -s
+                R[jj, ii] = s
+                _mul4(T, R, U)
+                T[:, :] = U
+            _mul4(T, M_probe, U)
+            for i in range(nj):
+                dx = U[0, 3] - origins[i, 0]
+                dy = U[1, 3] - origins[i, 1]
+                dz = U[2, 3] - origins[i, 2]
+                zx, zy, zz = zs[i, 0], zs[i, 1], zs[i, 2]
+                J[0, i] = zy * dz - zz * dy
+                J[1, i] = zz * dx - zx * dz
+                J[2, i] = zx * dy - zy * dx
+                J[3, i] = zx
+                J[4, i] = zy
+                J[5, i] = zz
+            ax0, ay0, az0 = U[0, 2], U[1, 2], U[2, 2]
+            e[0] = p_t[k, 0] - U[0, 3]
+            e[1] = p_t[k, 1] - U[1, 3]
+            e[2] = p_t[k, 2] - U[2, 3]
+            # direction error as a rotation vector: a × a_t (|·| = sin of the angle)
+            e[3] = ay0 * a_t[k, 2] - az0 * a_t[k, 1]
+            e[4] = az0 * a_t[k, 0] - ax0 * a_t[k, 2]
+            e[5] = ax0 * a_t[k, 1] - ay0 * a_t[k, 0]
+            dot = ax0 * a_t[k, 0] + ay0 * a_t[k, 1] + az0 * a_t[k, 2]
+            ep = np.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
+            ea = np.sqrt(e[3] ** 2 + e[4] ** 2 + e[5] ** 2)
+            if ep < tol_p and ea < tol_a and dot > 0.0:
+                ok[k] = True
+                for r in range(6):
+                    for c2 in range(6):
+                        acc = 0.0
+                        for i in range(nj):
+                            acc += J[r, i] * J[c2, i]
+                        JJ[r, c2] = acc
+                w_out[k] = np.sqrt(_abs_det(JJ))
+                break
+            if it == max_iter:
+                break
+            if dot <= 0.0:  # beam more than 90° off: push along any perpendicular axis
+                e[3] += 0.5 * (ay0 if abs(ax0) < 0.9 else az0)
+                e[4] += 0.5 * (-ax0 if abs(ax0) < 0.9 else 0.0)
+            for r in range(6):
+                for c2 in range(6):
+                    acc = 0.0
+                    for i in range(nj):
+                        acc += J[r, i] * J[c2, i]
+                    JJ[r, c2] = acc
+                JJ[r, r] += 1e-4
+            y = np.linalg.solve(JJ, e)
+            mx = 0.0
+            dq = np.zeros(nj)
+            for i in range(nj):
+                acc = 0.0
+                for r in range(6):
+                    acc += J[r, i] * y[r]
+                dq[i] = acc
+                mx = max(mx, abs(acc))
+            scale = 0.4 / mx if mx > 0.4 else 1.0
+            for i in range(nj):
+                q[i] = min(max(q[i] + scale * dq[i], lower[i]), upper[i])
+    return q_out, ok, w_out
 
 
 def ik_agreement(
@@ -556,6 +742,7 @@ class CsaResult:
     w_m: float
     w_r: float
     roi: FloatArray  # (S_roi, 3) skin points of the scanning area, atlas frame
+    roi_normals: FloatArray  # (S_roi, 3) their outward unit normals
     seconds: float = 0.0
     info: dict[str, float] = field(default_factory=dict)
 
@@ -736,7 +923,7 @@ def csa(
         target=target, base_poses=poses, grid_shape=shape, xs=xs, ys=ys, thetas=thetas, feasible=feasible,
         coverage=coverage, valid=valid, component=comp, manipulability=manip, robustness=rob, scores=scores,
         b_star=poses[best].copy(), score=float(scores[best]), gamma=float(gamma), w_m=float(w_m), w_r=float(w_r),
-        roi=roi, seconds=time.perf_counter() - t0,
+        roi=roi, roi_normals=roi_n, seconds=time.perf_counter() - t0,
         info={"max_coverage": cmax, "candidates": float(len(cand)), "roi_points": float(len(roi)),
               "target_points": float(len(tgt))},
     )
@@ -796,3 +983,27 @@ def load_lut(path: str | Path) -> dict[str, FloatArray]:
             raise CorruptFileError(f"LUT file {str(p)!r}: target {k!r} is {v!r}; allowed: 3 finite numbers")
         out[str(k)] = b
     return out
+
+
+def arm_frame_windows(
+    result: CsaResult, pose_index: ArrayLike, roi_index: ArrayLike, cmap: CapabilityMap,
+    couch_height: float = COUCH_HEIGHT, roi_normals: ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Probe positions and beam directions (arm base frame) of ROI windows ``roi_index`` seen from base poses
+    ``pose_index`` of ``result`` — the pairs :func:`csa` looks up, for checks against IK."""
+    ks = np.asarray(pose_index, dtype=np.intp)
+    js = np.asarray(roi_index, dtype=np.intp)
+    poses = result.base_poses[ks]
+    n = result.roi_normals if roi_normals is None else np.asarray(roi_normals, dtype=np.float64)
+    Tpa = cmap.T_platform_arm
+    yaw_arm = np.arctan2(Tpa[1, 0], Tpa[0, 0])
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    arm = np.stack([poses[:, 0] + c * Tpa[0, 3] - s * Tpa[1, 3], poses[:, 1] + s * Tpa[0, 3] + c * Tpa[1, 3],
+                    np.full(len(poses), Tpa[2, 3] - couch_height)], axis=1)
+    yaw = poses[:, 2] + yaw_arm
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    d = result.roi[js] - arm
+    a = -n[js]
+    p_arm = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1], d[:, 2]], axis=1)
+    a_arm = np.stack([cy * a[:, 0] + sy * a[:, 1], -sy * a[:, 0] + cy * a[:, 1], a[:, 2]], axis=1)
+    return p_arm, a_arm
