@@ -327,3 +327,40 @@ def test_plan_from_scene(target):
         assert np.abs(off[:, 0] * a[1] - off[:, 1] * a[0]).max() < 0.02
         assert np.all(s.label_at(pb - [0.0, 0.0, 0.004]) != 0)  # skin under every pose
     assert np.allclose(sc.q, sc.q_home)  # left at home
+
+
+# --- CLI -----------------------------------------------------------------------------------------------
+
+
+def test_cli_handeye_us_calib_and_plan(tmp_path, forearm_roi, capsys):
+    import json
+
+    from rus_gym.pipeline.cli import main
+
+    v = simulate_handeye_views(10, pixel_noise=0.1, seed=4)
+    T_mm = v.T_flange_camera.copy()
+    T_mm[:3, 3] *= 1e3  # every translation of the file in --units
+    np.savez(tmp_path / "views.npz", R_gripper2base=v.R_gripper2base, t_gripper2base=v.t_gripper2base * 1e3,
+             R_target2cam=v.R_target2cam, t_target2cam=v.t_target2cam * 1e3, T_true=T_mm)
+    assert main(["handeye", "--poses", str(tmp_path / "views.npz"), "--units", "mm",
+                 "--out", str(tmp_path / "he.json")]) == 0
+    doc = json.loads((tmp_path / "he.json").read_text())
+    assert [r["method"] for r in doc["rows"]] == list(HAND_EYE_METHODS)
+    assert all(r["translation_error_mm"] < 2.0 for r in doc["rows"])
+    sf = simulate_sphere_frames(12, seed=1)
+    np.savez(tmp_path / "frames.npz", frames=sf.frames, T_base_flange=sf.T_base_flange, pixel_mm=sf.pixel_mm)
+    assert main(["us-calib", str(tmp_path / "frames.npz"), "--out", str(tmp_path / "us.json")]) == 0
+    us = json.loads((tmp_path / "us.json").read_text())
+    assert us["n_frames"] == 12 and us["rmse_mm"] < 1.0
+    np.testing.assert_allclose(np.array(us["T_ee_image"])[:3, 3], sf.T_flange_image[:3, 3], atol=2e-3)
+    rng = np.random.default_rng(1)
+    pts, fid = _forearm_cloud(rng)
+    np.save(tmp_path / "cloud.npy", pts)
+    np.savetxt(tmp_path / "fid.csv", fid, delimiter=",")
+    assert main(["arus-plan", "--cloud", str(tmp_path / "cloud.npy"), "--fiducials", str(tmp_path / "fid.csv"),
+                 "--viewpoint", "0", "0", "1", "--out", str(tmp_path / "traj.npy")]) == 0
+    traj = np.load(tmp_path / "traj.npy")
+    assert traj.shape[1] == 7 and len(traj) > 400
+    assert main(["arus-plan", "--cloud", str(tmp_path / "cloud.npy"), "--out", str(tmp_path / "traj.csv"),
+                 "--viewpoint", "0", "0", "1", "--fiducials", str(tmp_path / "missing.csv")]) == 2
+    assert "fiducials file" in capsys.readouterr().err
