@@ -163,9 +163,10 @@ def label_noise_segmentation(classes: NDArray[np.uint8], visible: NDArray[np.boo
                              rng: np.random.Generator) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
     """The documented noise model standing in for a segmenter (module docstring, "Arguments"): the true class
     image ``classes`` where ``visible``; each class eroded (its pixels with a 4-neighbour of another class lost to
-    the background, unless that would take more than half of it), dilated (the 4-neighbours of its pixels taken from the background or an eroded class) or
-    kept, 1/3 each per frame; classes left with under 4 pixels dropped. Returns ``(labels uint8 (H, W), prob
-    float32 (C, H, W))``, the probabilities the 5 × 5 box-smoothed one-hot of the labels."""
+    the background, unless that would take more than half of it), dilated (the 4-neighbours of its pixels taken
+    from the background or an eroded class) or kept, 1/3 each per frame; classes left with under 4 pixels
+    dropped. Returns ``(labels uint8 (H, W), prob float32 (C, H, W))``, the probabilities the 5 × 5 box-smoothed
+    one-hot of the labels."""
     import cv2
 
     pred = np.where(visible, classes, 0).astype(np.uint8)
@@ -371,7 +372,7 @@ class MuscleEnv(RusEnv):
         T_pi[:3, :3] = np.stack([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], axis=1)
         T_pi[:3, 3] = [x0 + 0.5 * px, 0.0, z0 + 0.5 * px]
         # which scanline images each pixel column (−1: outside the field of view), for the coupling mask
-        cols = np.arange(probe.out_size)
+        cols = np.arange(probe.out_size, dtype=np.float64)
         xs, _ = probe.pixel_to_probe(np.zeros_like(cols), cols)
         line, _ = probe.beam_coordinates(xs, np.full_like(xs, probe.depth / 2))
         col_line = np.where(line >= 0, np.rint(line), -1).astype(np.int64)
@@ -493,7 +494,7 @@ class MuscleEnv(RusEnv):
             pts = np.stack(np.unravel_index(occ, task.grid_shape), axis=1) * VOXEL + task.grid_origin
             gaps.append(reconstruction_gaps(pts, voxel=VOXEL))
         g = np.concatenate(gaps) if gaps else np.zeros((0, 3))
-        self._n_gap_points = int(len(g))
+        self._n_gap_points = len(g)
         surf, _ = project_to_surface(g, sc.skin_surface)
         targets = gap_targets(surf, task.path_body, lateral_limit=LATERAL_LIMIT)
         if len(targets) == 0:
@@ -652,9 +653,8 @@ class MuscleEnv(RusEnv):
             i = self._pose_index()
             self._follower.speed = self.scan_speed if self._record[i] else self.transit_speed
             self._follower.advance()
-            if self._follower.path_done():
-                if not self._next_phase():
-                    path_end = True
+            if self._follower.path_done() and not self._next_phase():
+                path_end = True
         T_plan = self._follower.pose()
         p_plan = T_plan[:3, 3].copy()
         sc = task.scene

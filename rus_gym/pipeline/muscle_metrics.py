@@ -23,6 +23,7 @@ Plain arrays in and out (a user can run them on a real scan):
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -95,12 +96,13 @@ def label_surface_points(mask: ArrayLike, origin: ArrayLike, spacing: float | Ar
     p = np.pad(m, 1, constant_values=False)
     inner = (p[1:-1, 1:-1, 1:-1] & p[:-2, 1:-1, 1:-1] & p[2:, 1:-1, 1:-1] & p[1:-1, :-2, 1:-1]
              & p[1:-1, 2:, 1:-1] & p[1:-1, 1:-1, :-2] & p[1:-1, 1:-1, 2:])
-    idx = np.argwhere(m & ~inner)
-    return idx * np.broadcast_to(np.asarray(spacing, np.float64), (3,)) + np.asarray(origin, np.float64)
+    idx = np.argwhere(m & ~inner).astype(np.float64)
+    out: FloatArray = idx * np.broadcast_to(np.asarray(spacing, np.float64), (3,)) + np.asarray(origin, np.float64)
+    return out
 
 
 def surface_distance_stats(points: ArrayLike, surface: ArrayLike | None = None, *,
-                           tree: object | None = None) -> dict[str, float]:
+                           tree: Any = None) -> dict[str, float]:
     """``{"rmse", "mean", "sd", "n"}`` of the distances (m) from ``points`` (M×3, the reconstruction) to the
     nearest point of ``surface`` (K×3, the truth) — or to a prebuilt ``scipy.spatial.cKDTree`` ``tree`` of it.
     No points: NaN statistics and ``n = 0``."""
@@ -116,7 +118,7 @@ def surface_distance_stats(points: ArrayLike, surface: ArrayLike | None = None, 
         tree = cKDTree(s)
     if len(p) == 0:
         return {"rmse": float("nan"), "mean": float("nan"), "sd": float("nan"), "n": 0.0}
-    d, _ = tree.query(p)  # type: ignore[attr-defined]
+    d, _ = tree.query(p)
     d = np.asarray(d, dtype=np.float64)
     return {"rmse": float(np.sqrt(np.mean(d**2))), "mean": float(d.mean()), "sd": float(d.std()), "n": float(len(d))}
 
@@ -188,7 +190,7 @@ def force_heat_map(positions: ArrayLike, array_directions: ArrayLike, forces: Ar
     half = 0.5 * probe_width * dh
     segs = np.stack([p[:, :2] - half, p[:, :2] + half], axis=1) * 1e3
     fig, ax = plt.subplots(figsize=(4.5, 6.0), dpi=120)
-    lc = LineCollection(segs, cmap="jet", linewidths=1.0)
+    lc = LineCollection(list(segs), cmap="jet", linewidths=1.0)
     lc.set_array(f)
     lc.set_clim(*f_range)
     ax.add_collection(lc)

@@ -307,11 +307,11 @@ def test_surface_distance_stats_known_offset():
     g = np.arange(0.0, 0.02, 0.0005)
     X, Y = np.meshgrid(g, g)
     plane = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
-    pts = plane[::7] + [0.0, 0.0, 0.002]
+    pts = plane[::7] + np.array([0.0, 0.0, 0.002])
     s = surface_distance_stats(pts, plane)
     assert s["rmse"] == pytest.approx(0.002) and s["mean"] == pytest.approx(0.002)
     assert s["sd"] == pytest.approx(0.0, abs=1e-12) and s["n"] == len(pts)
-    mixed = np.concatenate([plane[:10] + [0, 0, 0.001], plane[:10] + [0, 0, 0.003]])
+    mixed = np.concatenate([plane[:10] + np.array([0, 0, 0.001]), plane[:10] + np.array([0, 0, 0.003])])
     s2 = surface_distance_stats(mixed, plane)
     assert s2["mean"] == pytest.approx(0.002) and s2["sd"] == pytest.approx(0.001)
     assert s2["rmse"] == pytest.approx(np.sqrt((0.001**2 + 0.003**2) / 2))

@@ -29,7 +29,7 @@ from rus_gym.errors import DegenerateInputError
 
 __all__ = ["END_MARGIN", "PLAN_VERSION", "SPACING", "cached_trajectory", "plan_key", "surface_poses"]
 
-PLAN_VERSION = "arus-plan-1"
+PLAN_VERSION = "arus-plan-2"
 """Bump with any change of the planner that changes its output."""
 SPACING = 0.0005
 """ARUS II-D: poses 0.5 mm apart."""
@@ -88,7 +88,7 @@ def surface_poses(surface: Any, xy: ArrayLike, x_axis: ArrayLike, T_world_body: 
     q = np.stack([np.interp(t, cum, p[:, 0]), np.interp(t, cum, p[:, 1])], axis=1)
     pts, normals = surface(q[:, 0], q[:, 1])
     pts, normals = np.asarray(pts, np.float64), np.array(normals, np.float64)
-    k = max(int(round(NORMAL_SMOOTH / spacing)), 1)
+    k = max(round(NORMAL_SMOOTH / spacing), 1)
     if len(q) > k:
         pad = np.concatenate([np.repeat(normals[:1], k // 2, 0), normals, np.repeat(normals[-1:], k - 1 - k // 2, 0)])
         c = np.cumsum(np.concatenate([np.zeros((1, 3)), pad]), axis=0)
