@@ -52,3 +52,26 @@ def reconstruct_s() -> Result:
     t_ref = median_time(lambda: reconstruct_bezier_numpy(frames, grid), warmup=0, repeat=1)
     return Result(t, reference=Reference("numpy Bezier (same method, vectorised)", t_ref, "s"),
                   extra={"target_s": 0.5, "paper_s": 8.7, "frames": 102.0, "voxels": float(96 * 106 * 262)})
+
+
+@register("pipeline.arus.trajectory_s", unit="s")
+def arus_trajectory_s() -> Result:
+    """ARUS II-D from one raw 640 × 480 RealSense capture of the realistic forearm phantom (≈ 300k points, depth
+    noise) to the N × 7 trajectory at 0.5 mm: RANSAC plane, ROI, 8 mm voxels, outliers, mesh, path; one core."""
+    from rus_gym.anatomy.phantoms import phantom
+    from rus_gym.pipeline.arus import arus_roi, arus_trajectory, capture_scene_cloud
+    from rus_gym.world import build_scene
+
+    s = phantom("arus_forearm_realistic")
+    scene = build_scene(s.heightmap, robot="panda", probe="linear", camera="eye_in_hand", respiration_amplitude=0.0)
+    cap = capture_scene_cloud(scene, rng=np.random.default_rng(0))
+    out: dict[str, int] = {}
+
+    def run() -> None:
+        roi = arus_roi(cap.points_camera, cap.fiducials_camera, T_base_cloud=cap.T_world_camera_estimated)
+        out["poses"] = len(arus_trajectory(roi))
+        out["roi_points"] = len(roi.points)
+
+    t = median_time(run, warmup=1, repeat=5)
+    return Result(t, extra={"points": float(len(cap.points_camera)), "poses": float(out["poses"]),
+                            "roi_points": float(out["roi_points"])})
