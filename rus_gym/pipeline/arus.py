@@ -66,8 +66,13 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ARUS_CAMERA_MOUNT",
+    "ELBOW_CLEARANCE",
     "HAND_EYE_METHODS",
+    "OBJECT_MIN_HEIGHT",
+    "PLANNER_VERSION",
+    "ROI_VOXEL",
     "SPHERE_DETECTORS",
+    "TRAJECTORY_SPACING",
     "HandEyeComparison",
     "HandEyeViews",
     "Roi",
@@ -98,6 +103,9 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
+PLANNER_VERSION: Final = "arus-pipeline-3"
+"""Bumped with any change of :func:`plan_from_scene` / :func:`arus_trajectory` that changes their output; plan
+caches put it in their keys."""
 OBJECT_MIN_HEIGHT: Final = 0.01
 """ARUS II-D: points less than 1 cm above the table plane are dropped."""
 ROI_VOXEL: Final = 0.008
@@ -144,12 +152,17 @@ def fit_table_plane(
     iterations: int = 300,
     max_points: int = 5000,
     viewpoint: ArrayLike = (0.0, 0.0, 0.0),
+    up: ArrayLike | None = None,
+    max_tilt_deg: float = 30.0,
     seed: int = 0,
 ) -> TablePlane:
     """RANSAC plane (Fischler & Bolles 1981) of the dominant flat surface, refit by least squares to its
     inliers; ``distance`` is the inlier tolerance (m). Hypotheses are scored on at most ``max_points``
     points drawn with ``seed`` (deterministic); the normal is oriented toward ``viewpoint`` (the camera: the
-    origin of a camera-frame cloud)."""
+    origin of a camera-frame cloud). ``up``: the table's approximate normal, if known (e.g. the camera's
+    −z when it looks down at the table); hypotheses tilted from it by more than ``max_tilt_deg`` are
+    rejected — a curved body can hold more points within a few millimetres of a slanted plane than the
+    visible part of the table does."""
     p = points3(points, "points", 3)
     positive("distance", distance)
     if int(iterations) < 1:
@@ -166,7 +179,18 @@ def fit_table_plane(
             f"points: all {len(p)} points are collinear or coincide; allowed: a cloud spanning a plane"
         )
     n = n[ok] / nn[ok, None]
-    d = -np.einsum("ij,ij->i", n, a[ok])
+    a = a[ok]
+    if up is not None:
+        u = np.asarray(up, dtype=np.float64)
+        if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-12:
+            raise ValueError(f"up={up!r} is not allowed; allowed: a finite non-zero 3-vector")
+        near = np.abs(n @ (u / np.linalg.norm(u))) >= np.cos(np.radians(float(max_tilt_deg)))
+        if not near.any():
+            raise DegenerateInputError(
+                f"points: no plane within max_tilt_deg={max_tilt_deg} of up={up!r}; allowed: a cloud with the table"
+            )
+        n, a = n[near], a[near]
+    d = -np.einsum("ij,ij->i", n, a)
     counts = (np.abs(sub @ n.T + d) < distance).sum(axis=0)
     best = int(np.argmax(counts))
     normal, off = n[best], float(d[best])
@@ -272,6 +296,7 @@ def arus_roi(
     voxel: float = ROI_VOXEL,
     plane_distance: float = 0.004,
     viewpoint: ArrayLike = (0.0, 0.0, 0.0),
+    up: ArrayLike | None = None,
     outlier_neighbors: int = 10,
     outlier_std: float = 2.0,
     seed: int = 0,
@@ -282,14 +307,15 @@ def arus_roi(
     marker positions (K×3, same frame) — the paper's four markers; points whose projection on the table lies
     outside the markers' convex hull are dropped. ``T_base_cloud``: Eq. 1's ``O T_EE · EE T_C`` (identity if
     omitted: the output stays in the cloud's frame). ``viewpoint``: a point on the camera's side of the table
-    (the camera origin for camera-frame clouds). Steps, in the paper's order: RANSAC table plane
+    (the camera origin for camera-frame clouds); ``up``: the table's approximate normal in the cloud's frame,
+    if known (planes tilted more than 30° from it are not the table). Steps, in the paper's order: RANSAC table plane
     (:func:`fit_table_plane`), points ≥ ``min_height`` above it, fiducial region, voxel down-sampling,
     conversion to the base frame, statistical outlier removal, surface mesh.
     """
     p = points3(points, "points", 3)
     positive("min_height", min_height, allow_zero=True)
     positive("voxel", voxel)
-    plane = fit_table_plane(p, distance=plane_distance, viewpoint=viewpoint, seed=seed)
+    plane = fit_table_plane(p, distance=plane_distance, viewpoint=viewpoint, up=up, seed=seed)
     n, d = plane.normal, plane.offset
     keep = p @ n + d >= min_height
     e1, e2 = _plane_basis(n)
@@ -734,7 +760,8 @@ def plan_from_scene(
     elbow to the wrist."""
     cap = capture_scene_cloud(scene, camera=camera, rng=rng, fiducials=fiducials, capture_height=capture_height,
                               T_flange_camera=T_flange_camera)
-    roi = arus_roi(cap.points_camera, cap.fiducials_camera, T_base_cloud=cap.T_world_camera_estimated)
+    up_cam = cap.T_world_camera_estimated[:3, :3].T @ scene.T_world_body[:3, 2]  # the couch's normal, roughly
+    roi = arus_roi(cap.points_camera, cap.fiducials_camera, T_base_cloud=cap.T_world_camera_estimated, up=up_cam)
     kp = scene.keypoints
     direction = None
     if kp is not None and np.all(np.isfinite(kp[[7, 9]])):

@@ -147,7 +147,7 @@ def _arus_plan(args: argparse.Namespace) -> int:
     fid = None if args.fiducials is None else load_array(args.fiducials, "fiducials")
     T = None if args.T_base_cloud is None else load_array(args.T_base_cloud, "T-base-cloud")
     roi = arus_roi(pts, fid, T_base_cloud=T, voxel=args.voxel_mm * 1e-3, min_height=args.min_height_mm * 1e-3,
-                   viewpoint=args.viewpoint)
+                   viewpoint=args.viewpoint, up=args.up)
     traj = arus_trajectory(roi, args.spacing_mm * 1e-3, end_margin=args.end_margin_mm * 1e-3)
     out = Path(args.out)
     if out.suffix.lower() == ".npy":
@@ -196,6 +196,8 @@ def add_arus_commands(sub: Any) -> None:
     p.add_argument("--T-base-cloud", default=None, help="4 x 4 O T_EE EE T_C (.npy/.json); default identity")
     p.add_argument("--viewpoint", type=float, nargs=3, default=(0.0, 0.0, 0.0),
                    help="a point on the camera's side of the table, cloud frame (default the origin)")
+    p.add_argument("--up", type=float, nargs=3, default=None,
+                   help="the table's approximate normal in the cloud's frame (e.g. 0 0 -1 for a camera looking down)")
     p.add_argument("--out", required=True, help="trajectory to write (.csv or .npy)")
     p.add_argument("--spacing-mm", type=float, default=0.5)
     p.add_argument("--voxel-mm", type=float, default=8.0)

@@ -68,7 +68,8 @@ def arus_trajectory_s() -> Result:
     out: dict[str, int] = {}
 
     def run() -> None:
-        roi = arus_roi(cap.points_camera, cap.fiducials_camera, T_base_cloud=cap.T_world_camera_estimated)
+        up = cap.T_world_camera_estimated[:3, :3].T @ scene.T_world_body[:3, 2]
+        roi = arus_roi(cap.points_camera, cap.fiducials_camera, T_base_cloud=cap.T_world_camera_estimated, up=up)
         out["poses"] = len(arus_trajectory(roi))
         out["roi_points"] = len(roi.points)
 

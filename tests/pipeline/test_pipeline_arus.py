@@ -200,6 +200,21 @@ def test_ransac_table_plane_with_outliers():
         fit_table_plane(np.array([[0.0, 0.0, np.nan]] * 5))
 
 
+def test_table_plane_up_hint_rejects_a_larger_slanted_plane():
+    rng = np.random.default_rng(3)
+    table = np.column_stack([rng.uniform(-0.3, 0.3, (5000, 2)), np.zeros(5000)])
+    R = roty(np.radians(40.0))
+    slope = np.column_stack([rng.uniform(-0.2, 0.2, (8000, 2)), np.zeros(8000)]) @ R.T + [0.0, 0.0, 0.1]
+    pts = np.concatenate([table, slope])
+    assert fit_table_plane(pts, viewpoint=(0, 0, 1)).normal @ [0, 0, 1] < 0.9  # the bigger plane wins
+    plane = fit_table_plane(pts, viewpoint=(0, 0, 1), up=(0.0, 0.1, 1.0))
+    assert plane.normal @ [0, 0, 1] > 0.9999 and plane.inliers[:5000].all()
+    with pytest.raises(DegenerateInputError, match="max_tilt_deg"):
+        fit_table_plane(slope, up=(1.0, 0.0, 0.0), max_tilt_deg=10.0)
+    with pytest.raises(ValueError, match="up="):
+        fit_table_plane(pts, up=(0.0, 0.0, 0.0))
+
+
 def _forearm_cloud(rng, clutter=True):
     """A table (z = 0) with a half-cylinder 'forearm' of radius 3 cm along y (length 24 cm), clutter boxes
     outside the fiducials, 1 mm depth noise; fiducials around the forearm."""
