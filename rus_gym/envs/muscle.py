@@ -540,7 +540,15 @@ class MuscleEnv(RusEnv):
         if task.segmenter is None:
             lab, prob = label_noise_segmentation(truth, frame.visible, self._n_classes, self._seg_rng)
         else:
-            lab64, prob = task.segmenter.predict(frame.bmode)
+            import torch
+
+            # one intra-op thread, as the step's BLAS (an env step is one core's work; more threads only contend)
+            n = torch.get_num_threads()
+            torch.set_num_threads(1)
+            try:
+                lab64, prob = task.segmenter.predict(frame.bmode)
+            finally:
+                torch.set_num_threads(n)
             lab = lab64.astype(np.uint8)
         return lab, prob, truth
 
