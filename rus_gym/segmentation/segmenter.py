@@ -108,7 +108,9 @@ def save_weights(path: str | Path, model: UNet, task: str | SegmentationTask, va
           for k, v in model.state_dict().items()}
     payload = {"format": FORMAT, "task": tk.name, "classes": list(tk.classes), "variant": variant,
                "config": model.config.as_dict(), "state_dict": sd, "meta": dict(meta or {})}
-    return write_atomic(path, lambda p: torch.save(payload, p))
+    out = write_atomic(path, lambda p: torch.save(payload, p))
+    out.chmod(0o644)  # a weights file is meant to be shared (the temporary file was private)
+    return out
 
 
 def read_weights(path: str | Path) -> dict[str, Any]:
