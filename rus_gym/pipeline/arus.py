@@ -93,6 +93,7 @@ __all__ = [
     "hand_eye_table",
     "image_frame_in_probe",
     "plan_from_scene",
+    "render_handeye_views",
     "rotation_error_deg",
     "scene_fiducials",
     "simulate_handeye_views",
@@ -1450,3 +1451,132 @@ def calibrate_us(
     err = np.linalg.norm(points(sol.x) - p, axis=1) * 1e3
     return UsCalibration(Tei, (float(s[0]) * 1e3, float(s[1]) * 1e3), np.asarray(p, dtype=np.float64).copy(),
                          float(np.sqrt(np.mean(err**2))), float(np.std(err)), err, n)
+
+
+def render_handeye_views(
+    scene: Scene,
+    n_views: int = 12,
+    *,
+    board_squares: tuple[int, int] = (6, 9),
+    square: float = 0.010,
+    distance: tuple[float, float] = (0.24, 0.34),
+    max_tilt_deg: float = 25.0,
+    camera: RGBDCamera | None = None,
+    seed: int = 0,
+) -> HandEyeViews:
+    """Hand-eye views rendered by the scene's own eye-in-hand RGB-D camera (II-B, the whole chain on images).
+
+    A chessboard of ``board_squares`` (across × along the body's x and y) squares of ``square`` m, with a white
+    margin of one square, is printed on the flat top of the object under the body origin (the simple ARUS
+    phantom's top face). For each view the camera is placed at a random ``distance`` and tilt (up to
+    ``max_tilt_deg``) looking at the board, the arm brought there by IK, the colour image rendered (RealSense
+    preset with its noise, ``seed``), the inner corners found by ``cv2.findChessboardCorners`` and refined by
+    ``cv2.cornerSubPix``, the board pose solved by ``cv2.solvePnP``; the flange pose is the arm's forward
+    kinematics in its base frame. The board's 180° ambiguity is resolved in the image (the corner square at
+    the first inner corner is black). Views whose board is not found, or out of reach, are drawn again. The
+    truth ``T_flange_camera`` is the scene's mount. The scene is left reset at its home pose."""
+    from rus_gym.world.camera import RGBDCamera
+
+    if scene.camera != "eye_in_hand" or scene.T_mount_camera is None:
+        raise ValueError(f"scene.camera={scene.camera!r}; allowed: 'eye_in_hand' (the camera on the flange)")
+    if int(n_views) < 3:
+        raise ValueError(f"n_views={n_views!r} is not allowed; allowed: at least 3 views (2 motions)")
+    nsx, nsy = int(board_squares[0]), int(board_squares[1])
+    if nsx < 3 or nsy < 3 or (nsx + nsy) % 2 == 0:
+        raise ValueError(f"board_squares={board_squares!r} is not allowed; allowed: at least 3 × 3 squares, one "
+                         "count odd and one even (a board without 180° symmetry)")
+    sq = positive("square", square)
+    x0, y0 = -0.5 * nsx * sq, -0.5 * nsy * sq
+    gx, gy = np.meshgrid(x0 + sq * np.arange(-1, nsx + 2), y0 + sq * np.arange(-1, nsy + 2))
+    h = scene.skin_height(gx, gy)
+    if np.ptp(h) > 0.001 or h.min() < OBJECT_MIN_HEIGHT:
+        raise DegenerateInputError(
+            f"scene: the board area ({(nsx + 2) * sq * 1e3:.0f} × {(nsy + 2) * sq * 1e3:.0f} mm under the body "
+            f"origin) is not a flat top (heights {h.min() * 1e3:.1f}–{h.max() * 1e3:.1f} mm); allowed: a flat-topped "
+            "phantom such as 'arus_forearm_simple'"
+        )
+    z_top = float(h.mean())
+
+    def board_rgb(p: FloatArray) -> NDArray[np.uint8]:
+        i = np.floor((p[:, 0] - x0) / sq).astype(np.int64)
+        j = np.floor((p[:, 1] - y0) / sq).astype(np.int64)
+        out = np.full((len(p), 3), (200, 190, 170), np.uint8)  # gelatine
+        out[(i >= -1) & (i <= nsx) & (j >= -1) & (j <= nsy)] = 235
+        out[(i >= 0) & (i < nsx) & (j >= 0) & (j < nsy) & ((i + j) % 2 == 0)] = 25
+        return out
+
+    cam = camera if camera is not None else RGBDCamera(preset="realsense")
+    cam = RGBDCamera(preset=cam.preset, skin_tone=cam.skin_tone, skin_region_rgb=board_rgb, intrinsics=cam.intrinsics)
+    K = cam.K.K
+    pattern = (nsx - 1, nsy - 1)
+    ii, jj = np.meshgrid(np.arange(nsx - 1), np.arange(nsy - 1))
+    obj = np.column_stack([x0 + sq * (ii.ravel() + 1), y0 + sq * (jj.ravel() + 1), np.zeros(ii.size)])
+    T_wb = scene.T_world_body @ np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, z_top], [0, 0, 0, 1.0]])
+    T_root_inv = invert(scene.kin.T_world_root)
+    centre = T_wb[:3, 3]
+    up = scene.T_world_body[:3, 2]
+    rng = np.random.default_rng(seed)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    Rg: list[FloatArray] = []
+    tg: list[FloatArray] = []
+    Rt: list[FloatArray] = []
+    tt: list[FloatArray] = []
+    corners: list[FloatArray] = []
+    err2: list[float] = []
+    X = scene.T_mount_camera.copy()
+    tries = 0
+    while len(Rg) < int(n_views):
+        tries += 1
+        if tries > 20 * int(n_views):
+            scene.reset()
+            raise DegenerateInputError(f"only {len(Rg)} of {n_views} board views were found and reachable; "
+                                       "allowed: a board in the arm's reach (check distance, max_tilt_deg)")
+        d = rng.uniform(*distance)
+        tilt = np.radians(rng.uniform(0.0, max_tilt_deg))
+        az = rng.uniform(0.0, 2 * np.pi)
+        e1, e2 = scene.T_world_body[:3, 0], scene.T_world_body[:3, 1]
+        eye = centre + d * (np.cos(tilt) * up + np.sin(tilt) * (np.cos(az) * e1 + np.sin(az) * e2))
+        z = centre + rng.uniform(-0.01, 0.01, 3) * [1, 1, 0] - eye
+        z /= np.linalg.norm(z)
+        a = e2 if rng.random() < 0.5 else e1
+        xa = a - (a @ z) * z
+        xa /= np.linalg.norm(xa)
+        roll = np.radians(rng.uniform(-30.0, 30.0))
+        R = np.stack([xa, np.cross(z, xa), z], axis=1) @ np.array(
+            [[np.cos(roll), -np.sin(roll), 0.0], [np.sin(roll), np.cos(roll), 0.0], [0.0, 0.0, 1.0]])
+        T_cam = np.eye(4)
+        T_cam[:3, :3], T_cam[:3, 3] = R, eye
+        try:
+            scene.reset_to_probe_pose(scene.probe_target_for_camera(T_cam))
+        except ValueError:
+            continue
+        _, rgb = cam.capture(scene, rng=rng)
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        found, c = cv2.findChessboardCorners(gray, pattern, None,
+                                             flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if not found:
+            continue
+        c = np.asarray(cv2.cornerSubPix(gray, c, (5, 5), (-1, -1), crit), dtype=np.float64).reshape(-1, 2)
+        # 180° ambiguity: the square diagonally outside the first corner is black (square (0, 0))
+        di, dj = c[1] - c[0], c[pattern[0]] - c[0]
+        probe_px = np.rint(c[0] - 0.5 * di - 0.5 * dj).astype(int)
+        r0, c0 = np.clip(probe_px[1], 1, gray.shape[0] - 2), np.clip(probe_px[0], 1, gray.shape[1] - 2)
+        if gray[r0 - 1:r0 + 2, c0 - 1:c0 + 2].mean() > 128:
+            c = c[::-1].copy()
+        ok, rvec, tvec = cv2.solvePnP(obj, c, K, np.zeros(5), flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            continue
+        rep, _ = cv2.projectPoints(obj, rvec, tvec, K, np.zeros(5))
+        e = float(np.mean(np.sum((rep.reshape(-1, 2) - c) ** 2, axis=1)))
+        if e > 4.0:  # a mirrored or broken detection
+            continue
+        T_bf = T_root_inv @ scene.T_world_flange()
+        Rg.append(T_bf[:3, :3].copy())
+        tg.append(T_bf[:3, 3].copy())
+        Rt.append(np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64))
+        tt.append(np.asarray(tvec, dtype=np.float64).ravel())
+        corners.append(c)
+        err2.append(e)
+    scene.reset()
+    return HandEyeViews(np.array(Rg), np.array(tg), np.array(Rt), np.array(tt), np.array(corners),
+                        float(np.sqrt(np.mean(err2))), X, T_root_inv @ T_wb, K)

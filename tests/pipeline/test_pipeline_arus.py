@@ -379,3 +379,23 @@ def test_cli_handeye_us_calib_and_plan(tmp_path, forearm_roi, capsys):
     assert main(["arus-plan", "--cloud", str(tmp_path / "cloud.npy"), "--out", str(tmp_path / "traj.csv"),
                  "--viewpoint", "0", "0", "1", "--fiducials", str(tmp_path / "missing.csv")]) == 2
     assert "fiducials file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_hand_eye_on_rendered_views():
+    """The whole II-B chain on images of the scene's own camera (≈ 15 s): a chessboard on the simple phantom's
+    top, corners found by OpenCV, the arm's forward kinematics. Measured at 12 views: Tsai, Park, Horaud and
+    Daniilidis within 1° and 5 mm of the mount; Andreff's translation fails (≈ 175 mm)."""
+    from rus_gym.anatomy.phantoms import phantom
+    from rus_gym.pipeline.arus import render_handeye_views
+    from rus_gym.world import build_scene
+
+    s = phantom("arus_forearm_simple")
+    sc = build_scene(s.heightmap, robot="panda", probe="linear", camera="eye_in_hand", respiration_amplitude=0.0)
+    v = render_handeye_views(sc, 12, seed=0)
+    assert v.reprojection_px < 1.5
+    rows = {r.method: r for r in compare_hand_eye_methods(v.R_gripper2base, v.t_gripper2base, v.R_target2cam,
+                                                           v.t_target2cam, v.T_flange_camera)}
+    for m in ("tsai", "park", "horaud", "daniilidis"):
+        assert rows[m].rotation_error_deg < 1.5 and rows[m].translation_error_mm < 8.0
+    assert np.allclose(sc.q, sc.q_home)
