@@ -16,6 +16,7 @@ __version__ = "0.1.0"
 ENVIRONMENTS: Final[tuple[dict[str, Any], ...]] = (
     {"id": "RusCardiac-v0", "entry_point": "rus_gym.envs.cardiac:CardiacEnv", "max_episode_steps": 3000},
     {"id": "RusSweep3D-v0", "entry_point": "rus_gym.envs.sweep3d:SweepEnv", "max_episode_steps": 3000},
+    {"id": "RusForensic-v0", "entry_point": "rus_gym.envs.forensic:ForensicEnv", "max_episode_steps": 6000},
     {"id": "RusMuscle-v0", "entry_point": "rus_gym.envs.muscle:MuscleEnv", "max_episode_steps": 6000},
 )
 

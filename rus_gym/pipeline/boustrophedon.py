@@ -11,7 +11,9 @@ Steps, on plain arrays (any frame; metres):
    between the target's points.
 2. **ROI** (Fig. 2b): a bounding box aligned with the scan direction ``d_scan`` (in the plane normal to
    ``up``, i.e. the couch plane) fitted to the visible region; the ROI is every skin point inside it
-   (:func:`target_roi`).
+   (:func:`target_roi`) on one connected piece of skin — the piece holding most of the visible region, the box
+   refitted to its visible points (an arm lying beside the trunk is a separate piece, and a line that ran
+   over it would dive into the gap between them).
 3. **Boustrophedon path** (Fig. 2c): the ROI is cut into ``N = ⌈extent / Δ_scan⌉`` parallel slices of
    thickness ``Δ_scan`` across ``d_scan``, centred on the ROI; the skin points within ``±Δ_slice`` of each
    slice's midplane are fitted with a cubic B-spline (scipy ``make_lsq_spline``, clamped uniform knots about
@@ -26,9 +28,14 @@ Choices where the paper is silent, written down:
 * The probe's array (probe x) lies across ``d_scan`` — along the slice spacing, which is why the spacing
   follows from the probe's width — so each frame is a new section of the target as the probe advances
   along ``d_scan`` (a sweep); probe z (the beam) is the inward skin normal (orthogonal placement).
-* Between two lines the probe lifts ``lift`` (20 mm) along the normal, traverses to the next line's start and
-  lowers (``ScanPath.line == −1`` on these transition poses): the paper calls the boustrophedon one
-  continuous trajectory but does not say how it turns; a lift keeps the turn off the skin and lets the
+* Skin points whose outward normal leans more than 60° from the couch normal are left out of the visible
+  region and the ROI: an arm-mounted probe reaches the body from above, and the steep walls of the gaps
+  between the arms and the trunk would otherwise turn the probe sideways (the paper's CT surfaces have arms
+  too; its figures show paths on the anterior surface only).
+* Between two lines the probe lifts ``lift`` (20 mm) along the couch normal, traverses (3 cm inside the
+  outline, clearing the ROI's skin under the way by ``lift``) to ``lift`` before the next line's start and
+  approaches it along the beam (``ScanPath.line == −1`` on these transition poses): the paper calls the
+  boustrophedon one continuous trajectory but does not say how it turns; a lift keeps the turn off the skin and lets the
   probe's orientation change without dragging. Consumers should not treat lost contact there as a failure.
 """
 
@@ -52,6 +59,7 @@ __all__ = [
     "Roi",
     "ScanPath",
     "boustrophedon_path",
+    "lift_transition",
     "line_spacing",
     "target_roi",
     "visible_region",
@@ -65,6 +73,8 @@ SLICE_TOLERANCE = 0.005
 """Δ_slice (m): skin points within ± this of a slice's midplane feed its B-spline."""
 LIFT = 0.02
 """Lift (m) along the normal between two lines."""
+MAX_NORMAL_ANGLE_DEG = 60.0
+"""Skin points whose normal leans more than this from the couch normal are not scanned (deg)."""
 KNOT_SPACING = 0.02
 """Spacing (m) of the B-spline's interior knots along d_scan."""
 
@@ -164,12 +174,35 @@ class Roi:
                 np.array([self.hi[0], self.hi[1], float(h.max())]))
 
 
+def _main_piece(p: FloatArray, inside: NDArray[np.bool_], vis: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Mask of the connected piece (neighbours closer than 2.5 median point spacings) of ``p[inside]`` that holds
+    the most visible points."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    idx = np.flatnonzero(inside)
+    if idx.size < 3:
+        return inside.copy()
+    q = p[idx]
+    tree = cKDTree(q)
+    d, _ = tree.query(q, k=2)
+    pairs = tree.query_pairs(2.5 * float(np.median(d[:, 1])), output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(q), len(q)))
+    _, lab = connected_components(g, directed=False)
+    best = int(np.argmax(np.bincount(lab, weights=vis[idx].astype(np.float64))))
+    out = np.zeros(len(p), bool)
+    out[idx[lab == best]] = True
+    return out
+
+
 def target_roi(skin_points: ArrayLike, target_points: ArrayLike, depth: float, *,
                skin_normals: ArrayLike | None = None, d_scan: ArrayLike = (1.0, 0.0, 0.0),
-               up: ArrayLike = (0.0, 0.0, 1.0), hit_radius: float = 0.006) -> Roi:
+               up: ArrayLike = (0.0, 0.0, 1.0), hit_radius: float = 0.006,
+               max_normal_angle: float = np.deg2rad(MAX_NORMAL_ANGLE_DEG)) -> Roi:
     """Steps 1-2 of the module docstring. ``skin_points`` (N×3) and their outward ``skin_normals`` (PCA normals
     if ``None``), the (estimated) target's points, the imaging depth Δ_depth; ``d_scan`` the scan direction
-    (default the body's transversal x: the paper's transversal paths), ``up`` the couch normal."""
+    (default the body's transversal x: the paper's transversal paths), ``up`` the couch normal. Skin points
+    whose normal is more than ``max_normal_angle`` (rad) from ``up`` are left out (see the module docstring)."""
     p = points3(skin_points, "skin_points", 3)
     u = _unit(up, "up")
     ds = _unit(d_scan, "d_scan")
@@ -180,6 +213,13 @@ def target_roi(skin_points: ArrayLike, target_points: ArrayLike, depth: float, *
     ds /= np.linalg.norm(ds)
     da = np.cross(u, ds)
     n = _normals(p, skin_normals, u)
+    if not (0.0 < max_normal_angle <= np.pi):
+        raise ValueError(f"max_normal_angle={max_normal_angle!r} is not allowed; allowed: an angle in (0, π] rad")
+    facing = n @ u >= np.cos(max_normal_angle)
+    if facing.sum() < 3:
+        raise DegenerateInputError(f"{int(facing.sum())} skin points face up within "
+                                   f"{np.degrees(max_normal_angle):.0f}°; allowed: a body surface seen from above")
+    p, n = p[facing], n[facing]
     vis = visible_region(p, n, target_points, depth, hit_radius)
     if not vis.any():
         raise DegenerateInputError(
@@ -188,8 +228,17 @@ def target_roi(skin_points: ArrayLike, target_points: ArrayLike, depth: float, *
     uv = np.stack([p @ ds, p @ da], axis=1)
     lo, hi = uv[vis].min(axis=0), uv[vis].max(axis=0)
     inside = np.all((uv >= lo - 1e-9) & (uv <= hi + 1e-9), axis=1)
-    return Roi(points=p[inside], normals=n[inside], visible=vis, inside=inside, d_scan=ds, d_across=da, up=u,
-               lo=lo, hi=hi)
+    # one skin surface: the connected piece of the box's skin that holds most of the visible region (an arm
+    # lying beside the trunk is another piece), and the box refitted to its visible points
+    keep = _main_piece(p, inside, vis)
+    lo, hi = uv[keep & vis].min(axis=0), uv[keep & vis].max(axis=0)
+    inside = keep & np.all((uv >= lo - 1e-9) & (uv <= hi + 1e-9), axis=1)
+    vis_all = np.zeros(len(facing), bool)
+    vis_all[facing] = vis
+    inside_all = np.zeros(len(facing), bool)
+    inside_all[facing] = inside
+    return Roi(points=p[inside], normals=n[inside], visible=vis_all, inside=inside_all, d_scan=ds, d_across=da,
+               up=u, lo=lo, hi=hi)
 
 
 @dataclass(frozen=True)
@@ -266,15 +315,47 @@ def _frames(P: FloatArray, N: FloatArray, da: FloatArray) -> FloatArray:
     return T
 
 
-def _transition(A: FloatArray, B: FloatArray, lift: float, spacing: float) -> FloatArray:
-    """Lift from pose ``A`` along its normal, traverse to above ``B``, lower onto ``B`` (end poses excluded)."""
+def lift_transition(A: FloatArray, B: FloatArray, lift: float = LIFT, spacing: float = 0.001,
+                    obstacles: ArrayLike | None = None, up: ArrayLike = (0.0, 0.0, 1.0),
+                    corridor: float = 0.03, inset: float = 0.03) -> FloatArray:
+    """Lift from pose ``A`` by ``lift`` along ``up``, traverse to ``lift`` before ``B`` along its beam, approach
+    ``B`` along its beam (end poses excluded). With ``obstacles`` (skin points, K×3) the traverse also clears,
+    by ``lift`` along ``up``, the highest of them within ``corridor`` of the straight line from A to B (a chord
+    across a convex body would cut through it), and runs ``inset`` further inside, towards the obstacles'
+    centre. Lifting along ``up`` rather than the skin normal keeps a probe on a flank over the body, not over
+    the gap beside it."""
+    u = _unit(up, "up")
     Au, Bu = A.copy(), B.copy()
-    Au[:3, 3] -= A[:3, 2] * lift
+    Au[:3, 3] += u * lift
     Bu[:3, 3] -= B[:3, 2] * lift
+    if obstacles is not None and inset > 0:
+        # the lifted way runs ``inset`` inside the skin's outline (towards the obstacles' centre, across the
+        # couch plane): a line's end lies on a flank, and the skin beside it may be steeper than the flank
+        c = np.asarray(obstacles, np.float64).reshape(-1, 3).mean(axis=0)
+        for T in (Au, Bu):
+            h = c - T[:3, 3]
+            h -= (h @ u) * u
+            dist = float(np.linalg.norm(h))
+            if dist > 1e-9:
+                T[:3, 3] += h / dist * min(inset, dist)
+    if obstacles is not None:
+        ob = np.asarray(obstacles, np.float64).reshape(-1, 3)
+        a, b = A[:3, 3], B[:3, 3]
+        ab = (b - a) - ((b - a) @ u) * u
+        L2 = float(ab @ ab)
+        rel = ob - a
+        t = np.clip((rel @ ab) / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(ob))
+        d = rel - t[:, None] * ab
+        d -= (d @ u)[:, None] * u
+        near = np.linalg.norm(d, axis=1) < corridor
+        if near.any():
+            h = float(np.max(ob[near] @ u)) + lift
+            for T in (Au, Bu):
+                T[:3, 3] += max(0.0, h - float(T[:3, 3] @ u)) * u
     out = []
     for T0, T1 in ((A, Au), (Au, Bu), (Bu, B)):
-        d = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
-        n = max(int(np.ceil(d / spacing)), 1)
+        dist = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
+        n = max(int(np.ceil(dist / spacing)), 1)
         out += [interpolate_transform(T0, T1, j / n) for j in range(1, n + 1)]
     return np.stack(out[:-1]) if len(out) > 1 else np.zeros((0, 4, 4))
 
@@ -309,7 +390,7 @@ def boustrophedon_path(roi: Roi, probe_width: float, *, overlap: float = OVERLAP
         P, N = _equal_arc(pos, nrm, sp)
         T = _frames(P, N, roi.d_across)
         if pieces:
-            tr = _transition(pieces[-1][-1], T[0], lf, sp)
+            tr = lift_transition(pieces[-1][-1], T[0], lf, sp, obstacles=roi.points, up=roi.up)
             pieces.append(tr)
             labels.append(np.full(len(tr), -1, np.int64))
         pieces.append(T)
