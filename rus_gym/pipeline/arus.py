@@ -15,8 +15,9 @@ sphere shows a disc; its centre ``p_i^I = [u, v, 0, 1]`` (pixels) is found by a 
 disc's boundary (:func:`sphere_centres`; the paper: "processed by a RANSAC algorithm to estimate its centre").
 Eq. 2, ``min Σ_i |O T_EE,i · EE T_I · T_s · p_i^I − p^O|``, is solved by :func:`calibrate_us` with
 ``scipy.optimize.least_squares`` over the 6 parameters of ``EE T_I`` (Eq. 4) and, when the sphere position
-``p^O`` is not known from trilateration, its 3 coordinates too; ``T_s = diag(s_x, s_y, 1, 1)`` is the pixel
-size (given, or estimated as well with ``estimate_scale=True``). The residual is reported as the paper does:
+``p^O`` is not known from trilateration (:func:`trilaterate`), its 3 coordinates too; ``T_s = diag(s_x, s_y,
+1, 1)`` is the pixel size (given, or estimated as well with ``estimate_scale=True``). The residual is reported
+as the paper does:
 the RMSE of the sphere positions ``O T_EE,i EE T_I T_s p_i^I`` about ``p^O`` (Eq. 3; 2.75 mm, sd 1.04 mm in
 the paper). :func:`simulate_sphere_frames` renders the frames with the suite's ultrasound simulator (a
 12 MHz linear probe over a 5 mm scattering sphere in water). Our choice: the sum in Eq. 2 is taken of squared
@@ -100,6 +101,7 @@ __all__ = [
     "simulate_sphere_frames",
     "sphere_centres",
     "trajectory_transforms",
+    "trilaterate",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -1580,3 +1582,25 @@ def render_handeye_views(
     scene.reset()
     return HandEyeViews(np.array(Rg), np.array(tg), np.array(Rt), np.array(tt), np.array(corners),
                         float(np.sqrt(np.mean(err2))), X, T_root_inv @ T_wb, K)
+
+
+def trilaterate(reference_points: ArrayLike, distances: ArrayLike) -> FloatArray:
+    """ARUS II-C (Fig. 3): the sphere's centre ``p^O`` from K ≥ 4 reference points of the phantom measured in
+    the base frame (touched with a pivot-calibrated pointer) and their known distances to the centre (the
+    phantom's design): ``argmin_p Σ_k (|p − r_k| − d_k)²``, started from the linear solution of
+    ``|p|² − 2 r_k·p + |r_k|² = d_k²`` differenced against the first point. The points must not be coplanar
+    (three or coplanar points leave a mirror ambiguity)."""
+    from scipy.optimize import least_squares
+
+    r = points3(reference_points, "reference_points", 4)
+    d = np.asarray(distances, dtype=np.float64)
+    if d.shape != (len(r),) or not np.all(np.isfinite(d)) or np.any(d < 0):
+        raise ValueError(f"distances must be {len(r)} finite non-negative distances (m), got {np.shape(distances)}")
+    A = 2.0 * (r[1:] - r[0])
+    b = (r[1:] ** 2).sum(1) - (r[0] ** 2).sum() - d[1:] ** 2 + d[0] ** 2
+    sv = np.linalg.svd(A, compute_uv=False)
+    if sv[-1] < 1e-9 * max(sv[0], 1e-12):
+        raise DegenerateInputError("reference_points are coplanar; allowed: at least 4 points not in one plane")
+    p0, *_ = np.linalg.lstsq(A, b, rcond=None)
+    sol = least_squares(lambda p: np.linalg.norm(r - p, axis=1) - d, p0, method="lm")
+    return np.asarray(sol.x, dtype=np.float64)

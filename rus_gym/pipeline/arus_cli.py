@@ -1,11 +1,12 @@
 """ARUS subcommands of ``python -m rus_gym.pipeline`` (003_5c615332ef8e7054.txt II-B to II-D; the library is
 :mod:`rus_gym.pipeline.arus`).
 
-``handeye [--poses VIEWS.npz | --simulate N] [--out FILE.json]`` — camera-to-flange AX = XB with every OpenCV
-method. ``VIEWS.npz`` holds ``R_gripper2base`` (n×3×3 or n×3 rotation vectors), ``t_gripper2base`` (n×3),
-``R_target2cam``, ``t_target2cam`` (the board poses from ``cv2.solvePnP``) and optionally ``T_true`` (4×4, the
-known ``EE T_C``); translations in ``--units`` (m or mm). Prints the comparison table (errors against the
-truth if there is one, and the board-pose spread, which needs none).
+``handeye [--poses VIEWS.npz | --simulate N [--render]] [--out FILE.json]`` — camera-to-flange AX = XB with every
+OpenCV method (``--render``: the views are images of the scene's camera, not projected corners). ``VIEWS.npz`` holds
+``R_gripper2base`` (n×3×3 or n×3 rotation vectors), ``t_gripper2base`` (n×3), ``R_target2cam``, ``t_target2cam``
+(the board poses from ``cv2.solvePnP``) and optionally ``T_true`` (4×4, the known ``EE T_C``); translations in
+``--units`` (m or mm). Prints the comparison table (errors against the truth if there is one, and the board-pose
+spread, which needs none).
 
 ``us-calib [FRAMES.npz | --simulate N] --out calib.json`` — sphere-phantom ultrasound calibration (Eq. 2–4).
 ``FRAMES.npz`` holds ``frames`` (n×H×W B-mode, uint8), ``T_base_flange`` (n×4×4, m) and optionally
@@ -71,10 +72,23 @@ def _handeye(args: argparse.Namespace) -> int:
     from rus_gym.pipeline.arus import compare_hand_eye_methods, hand_eye_table, simulate_handeye_views
 
     scale = 1e-3 if args.units == "mm" else 1.0
-    if args.poses is None:
+    if args.poses is None and args.render:
+        from rus_gym.anatomy.phantoms import phantom
+        from rus_gym.pipeline.arus import render_handeye_views
+        from rus_gym.world import build_scene
+
+        ph = phantom("arus_forearm_simple")
+        scene = build_scene(ph.heightmap, robot="panda", probe="linear", camera="eye_in_hand",
+                            respiration_amplitude=0.0)
+        v = render_handeye_views(scene, args.simulate, seed=args.seed)
+        Rg, tg, Rt, tt, T_true = v.R_gripper2base, v.t_gripper2base, v.R_target2cam, v.t_target2cam, v.T_flange_camera
+        source: dict[str, Any] = {"rendered_views": args.simulate, "seed": args.seed,
+                                  "scene": "Panda, eye-in-hand RealSense, chessboard on arus_forearm_simple",
+                                  "reprojection_rms_px": v.reprojection_px}
+    elif args.poses is None:
         v = simulate_handeye_views(args.simulate, pixel_noise=args.pixel_noise, seed=args.seed)
         Rg, tg, Rt, tt, T_true = v.R_gripper2base, v.t_gripper2base, v.R_target2cam, v.t_target2cam, v.T_flange_camera
-        source: dict[str, Any] = {"simulated_views": args.simulate, "pixel_noise_px": args.pixel_noise,
+        source = {"simulated_views": args.simulate, "pixel_noise_px": args.pixel_noise,
                                   "seed": args.seed, "reprojection_rms_px": v.reprojection_px}
     else:
         d = _npz(args.poses, "poses", ("R_gripper2base", "t_gripper2base", "R_target2cam", "t_target2cam"))
@@ -171,6 +185,8 @@ def add_arus_commands(sub: Any) -> None:
     h.add_argument("--poses", default=None, help=".npz with R/t_gripper2base, R/t_target2cam [, T_true]")
     h.add_argument("--simulate", type=int, default=20, help="simulated board views when --poses is absent")
     h.add_argument("--pixel-noise", type=float, default=0.2, help="corner noise of the simulation (px)")
+    h.add_argument("--render", action="store_true",
+                   help="render the views with the scene's eye-in-hand camera (chessboard on the simple phantom)")
     h.add_argument("--seed", type=int, default=0)
     h.add_argument("--units", default="m", choices=["m", "mm"], help="translation units of --poses")
     h.add_argument("--methods", nargs="*", default=list(HAND_EYE_METHODS), choices=list(HAND_EYE_METHODS))

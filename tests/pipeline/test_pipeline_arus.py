@@ -22,6 +22,7 @@ from rus_gym.pipeline.arus import (
     simulate_sphere_frames,
     sphere_centres,
     trajectory_transforms,
+    trilaterate,
 )
 
 # --- hand-eye (II-B) -----------------------------------------------------------------------------------
@@ -171,6 +172,20 @@ def test_us_calibration_degenerate_inputs():
         calibrate_us(T, uv, -0.2)
     with pytest.raises(UnknownNameError, match="loss"):
         calibrate_us(T, uv, 0.2, loss="l1")
+
+
+def test_trilateration_of_the_sphere():
+    rng = np.random.default_rng(7)
+    p = np.array([0.45, 0.02, 0.1])
+    refs = p + np.array([[0.04, 0.03, 0.0], [-0.04, 0.03, 0.0], [-0.04, -0.03, 0.0], [0.04, -0.03, 0.02]])
+    d = np.linalg.norm(refs - p, axis=1)
+    np.testing.assert_allclose(trilaterate(refs, d), p, atol=1e-9)
+    noisy = trilaterate(refs + rng.normal(0, 2e-4, refs.shape), d)  # 0.2 mm pointer error
+    assert np.linalg.norm(noisy - p) < 2e-3
+    with pytest.raises(DegenerateInputError, match="coplanar"):
+        trilaterate(refs[:, :2] @ np.eye(2, 3), d)
+    with pytest.raises(ValueError, match="distances"):
+        trilaterate(refs, d[:3])
 
 
 # --- ROI and trajectory (II-D) -------------------------------------------------------------------------
