@@ -1044,9 +1044,10 @@ def compare_hand_eye_methods(
     T_true: ArrayLike | None = None,
     methods: Sequence[str] = tuple(HAND_EYE_METHODS),
 ) -> list[HandEyeComparison]:
-    """Every method of :data:`HAND_EYE_METHODS` on the same data; errors against ``T_true`` (the known
-    ``EE T_C``, if any) and the board-pose spread (RMS distance of the board origins from their mean, mm; RMS
-    angle of the board rotations from their chordal mean, degrees)."""
+    """Every method of :data:`HAND_EYE_METHODS` on the same data (a method that finds no solution gets a row
+    of NaN); errors against ``T_true`` (the known ``EE T_C``, if any) and the board-pose spread (RMS distance
+    of the board origins from their mean, mm; RMS angle of the board rotations from their chordal mean,
+    degrees)."""
     import time
 
     from scipy.spatial.transform import Rotation
@@ -1057,10 +1058,17 @@ def compare_hand_eye_methods(
     tg = _translations(t_gripper2base, n, "t_gripper2base")
     Rt = _rotations(R_target2cam, "R_target2cam")
     tt = _translations(t_target2cam, len(Rt), "t_target2cam")
+    _check_motion_diversity(Rg)  # degenerate data fail every method: say so once
     rows = []
     for m in methods:
         t0 = time.perf_counter()
-        X = calibrate_hand_eye(Rg, tg, Rt, tt, method=m)
+        try:
+            X = calibrate_hand_eye(Rg, tg, Rt, tt, method=m)
+        except (DegenerateInputError, cv2.error):  # this method found no solution: a row of NaN names it
+            nan = float("nan")
+            rows.append(HandEyeComparison(m, nan, nan, nan, nan, (time.perf_counter() - t0) * 1e3,
+                                          np.full((4, 4), np.nan)))
+            continue
         dt = (time.perf_counter() - t0) * 1e3
         Rb = np.einsum("nij,jk,nkl->nil", Rg, X[:3, :3], Rt)
         pb = np.einsum("nij,nj->ni", Rg, tt @ X[:3, :3].T + X[:3, 3]) + tg
