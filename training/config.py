@@ -362,7 +362,7 @@ def load_hyperparams(
     return Hyperparams.from_entry(algo, entry, where=where)
 
 
-_VEC_KINDS: Final[tuple[str, ...]] = ("subproc", "dummy")
+_VEC_KINDS: Final[tuple[str, ...]] = ("subproc", "dummy", "ray")
 
 
 @dataclass(frozen=True)
@@ -383,7 +383,8 @@ class TrainConfig:
         eval_freq: evaluate every this many total env steps (0: never).
         eval_episodes: episodes per evaluation.
         checkpoint_freq: checkpoint every this many total env steps (0: only on interrupt and at the end).
-        vec: ``subproc`` or ``dummy`` vectorisation.
+        vec: ``subproc``, ``dummy`` or ``ray`` vectorisation (``ray``: the envs in Ray actors,
+            ``--backend ray``).
     """
 
     algo: str

@@ -28,6 +28,7 @@ from rus_gym.errors import UnknownNameError, check_choice
 from .config import Hyperparams
 
 __all__ = [
+    "VEC_KINDS",
     "EnvFactory",
     "check_env_id",
     "check_env_kwargs",
@@ -39,6 +40,7 @@ __all__ = [
 ]
 
 SPLITS = ("train", "val")
+VEC_KINDS = ("subproc", "dummy", "ray")
 
 
 def check_env_id(env_id: str) -> str:
@@ -180,11 +182,13 @@ def make_vec_env(
     monitor_dir: str | Path | None = None,
     monitor_prefix: str = "train",
     append_monitor: bool = False,
+    address: str | None = None,
 ) -> VecEnv:
     """``n_envs`` copies of the env, seeded ``seed, seed + 1, …``, in a SubprocVecEnv (``vec="subproc"``
-    and ``n_envs > 1``) or a DummyVecEnv. Each copy is wrapped in ``Monitor``, logging to
+    and ``n_envs > 1``), a DummyVecEnv, or Ray actors (``vec="ray"``: :class:`training.ray_vec_env.RayVecEnv`
+    on the cluster at ``address``, default a local Ray instance). Each copy is wrapped in ``Monitor``, logging to
     ``monitor_dir/<prefix>_<rank>.monitor.csv`` when ``monitor_dir`` is given."""
-    check_choice("vec", vec, ("subproc", "dummy"))
+    check_choice("vec", vec, VEC_KINDS)
     if n_envs < 1:
         raise ValueError(f"n_envs={n_envs!r} is not valid; allowed: a positive integer")
     if monitor_dir is not None:
@@ -198,7 +202,15 @@ def make_vec_env(
         )
         for rank in range(n_envs)
     ]
-    venv: VecEnv = SubprocVecEnv(factories) if vec == "subproc" and n_envs > 1 else DummyVecEnv(factories)
+    if vec == "ray":
+        from .ray_vec_env import RayVecEnv
+
+        module, sep, _ = env_id.rpartition(":")
+        venv: VecEnv = RayVecEnv(factories, address=address, modules=[module] if sep else [])
+    elif vec == "subproc" and n_envs > 1:
+        venv = SubprocVecEnv(factories)
+    else:
+        venv = DummyVecEnv(factories)
     venv.seed(seed)
     return venv
 

@@ -5,6 +5,8 @@ Example::
     python -m training.train --algo ppo --env RusCardiac-v0 --env-kwargs obs_mode:dict \\
         --timesteps 200000 --n-envs 2 --seed 0 --out runs/cardiac-ppo
     python -m training.train --resume runs/cardiac-ppo          # after Ctrl-C / SIGTERM / a crash
+    python -m training.train --algo ppo --env RusCardiac-v0 --n-envs 8 --backend ray --address auto \\
+        --timesteps 2000000 --out runs/cardiac-ppo-ray            # the envs in Ray actors on a cluster
 
 The run directory ``DIR`` holds
 
@@ -96,13 +98,32 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         help="checkpoint every N total steps (default 10000; 0: only on a signal and at the end)",
     )
     p.add_argument(
-        "--vec", choices=("subproc", "dummy"), help="vectorisation (default subproc when n-envs > 1)"
+        "--vec", choices=("subproc", "dummy", "ray"), help="vectorisation (default subproc when n-envs > 1)"
     )
+    p.add_argument(
+        "--backend", choices=("local", "ray"), default=None,
+        help="ray: the training envs in Ray actors (= --vec ray; pip install -e .[distributed]); default local",
+    )
+    p.add_argument("--address", default=None, help="ray: a running cluster (auto or HOST:PORT; default: local)")
     p.add_argument(
         "--torch-threads", type=int, default=1, help="torch CPU threads of the learner (default 1)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
+
+
+def _apply_backend(args: argparse.Namespace) -> None:
+    """``--backend ray`` is ``--vec ray`` (checked against an explicit ``--vec``); it needs the Ray extra."""
+    if args.backend == "ray":
+        if args.vec not in (None, "ray"):
+            raise ValueError(f"--backend ray with --vec {args.vec}; allowed: --vec ray or no --vec")
+        args.vec = "ray"
+    if args.vec == "ray":
+        from eval.ray_backend import require_ray
+
+        require_ray("--backend ray")
+    elif args.address is not None:
+        raise ValueError(f"--address {args.address} needs --backend ray")
 
 
 def build_config(args: argparse.Namespace) -> TrainConfig:
@@ -225,7 +246,9 @@ def _write_status(run_dir: Path, **fields: Any) -> None:
     (run_dir / "status.json").write_text(json.dumps(status, indent=2))
 
 
-def build_envs(config: TrainConfig, checkpoint: Checkpoint | None) -> tuple[VecEnv, VecEnv | None]:
+def build_envs(
+    config: TrainConfig, checkpoint: Checkpoint | None, address: str | None = None
+) -> tuple[VecEnv, VecEnv | None]:
     """Training envs (``subjects="train"`` where accepted) and the evaluation env (``subjects="val"``).
 
     The evaluation env is made first, in this process: a constructor error then shows as itself rather
@@ -249,6 +272,7 @@ def build_envs(config: TrainConfig, checkpoint: Checkpoint | None) -> tuple[VecE
             Path(config.out) / "monitor",
             "train",
             append_monitor=checkpoint is not None,
+            address=address,
         )
     except BaseException:
         if eval_env is not None:
@@ -384,18 +408,28 @@ def finish(
 
 
 def train(
-    config: TrainConfig, argv: Sequence[str], resume: bool, stop: GracefulStop, progress: bool = True
+    config: TrainConfig,
+    argv: Sequence[str],
+    resume: bool,
+    stop: GracefulStop,
+    progress: bool = True,
+    address: str | None = None,
+    callbacks: Sequence[BaseCallback] = (),
 ) -> int:
     """Run (or continue) training for ``config``; returns the process exit status (0, or 130 / 143 after
-    SIGINT / SIGTERM, once the checkpoint is saved)."""
+    SIGINT / SIGTERM, once the checkpoint is saved). ``address``: the Ray cluster of ``vec="ray"``;
+    ``callbacks`` are added after the run's own (e.g. the sweep's report of each evaluation)."""
     checkpoint = latest_checkpoint(Path(config.out) / "checkpoints") if resume else None
     write_config(config, argv, checkpoint)
-    train_env, eval_env = build_envs(config, checkpoint)
+    train_env, eval_env = build_envs(config, checkpoint, address)
     try:
         model = build_model(config, train_env, checkpoint)
         skipped = SkippedSubjects()
-        callbacks, stopper = build_callbacks(config, model, eval_env, stop, progress, skipped)
-        elapsed = learn(model, config, callbacks, resume) if not stop.requested else 0.0
+        callback_list, stopper = build_callbacks(config, model, eval_env, stop, progress, skipped)
+        for cb in callbacks:
+            cb.n_calls = int(model.num_timesteps) // config.n_envs
+            callback_list.callbacks.append(cb)
+        elapsed = learn(model, config, callback_list, resume) if not stop.requested else 0.0
         if stop.requested and stopper.started:
             model.num_timesteps = stopper.learned_timesteps  # drop a cut-short on-policy rollout
         return finish(model, config, elapsed, stop.signum, skipped)
@@ -409,6 +443,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m training.train``; returns the exit status. Errors propagate."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
+    _apply_backend(args)
     with GracefulStop() as stop:
         if args.resume is not None:
             config = resume_config(args)
@@ -423,14 +458,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(max(args.torch_threads, 1))
-        return train(config, argv, resume=args.resume is not None, stop=stop, progress=not args.no_progress)
+        return train(config, argv, resume=args.resume is not None, stop=stop, progress=not args.no_progress,
+                     address=args.address)
 
 
 def cli() -> int:
     """``main()`` with configuration errors printed as one line (exit status 2) instead of a traceback."""
     try:
         return main()
-    except (RusGymError, ValueError, FileNotFoundError, FileExistsError) as e:
+    except (RusGymError, ValueError, FileNotFoundError, FileExistsError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
 
