@@ -62,17 +62,26 @@ class Segmenter:
     def input_size(self) -> int:
         return self.model.config.input_size
 
-    def logits(self, x: torch.Tensor) -> torch.Tensor:
-        """Logits ``(B, C, H, W)`` of a float ``(B, 1, H, W)`` batch in [0, 1]: resized to the net's input
-        (area) and the logits back to ``H × W`` (bilinear)."""
+    def _net(self, x: torch.Tensor) -> torch.Tensor:
+        """Net-resolution logits of a float ``(B, 1, H, W)`` batch in [0, 1] resized (area) to the input size."""
         h, w = x.shape[-2:]
         s = self.input_size
-        if (h, w) != (s, s):
+        if h == w == 2 * s:
+            x = F.avg_pool2d(x, 2)  # = "area" for the exact factor, 3× faster
+        elif (h, w) != (s, s):
             x = F.interpolate(x, size=(s, s), mode="area")
-        out = self.model(x)
-        if (h, w) != (s, s):
-            out = F.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)
-        return out
+        return self.model(x)
+
+    @staticmethod
+    def _resize(t: torch.Tensor, h: int, w: int) -> torch.Tensor:
+        if t.shape[-2:] == (h, w):
+            return t
+        return F.interpolate(t, size=(h, w), mode="bilinear", align_corners=False)
+
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        """Logits ``(B, C, H, W)`` of a float ``(B, 1, H, W)`` batch in [0, 1]: resized to the net's input
+        (area) and the logits back to ``H × W`` (bilinear). Training takes its loss on these."""
+        return self._resize(self._net(x), *x.shape[-2:])
 
     def predict(self, bmode: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
         """Segment uint8 B-mode frames ``(H, W)`` or ``(B, H, W)``.
@@ -86,8 +95,9 @@ class Segmenter:
         single = a.ndim == 2
         x = torch.from_numpy(np.ascontiguousarray(a)).reshape(-1, 1, *a.shape[-2:]).float().mul_(1.0 / 255.0)
         with torch.inference_mode():
-            prob = self.logits(x).softmax(dim=1)
-            labels = prob.argmax(dim=1)
+            # softmax at the net's resolution, then bilinear: a convex combination, so still a distribution
+            prob = self._resize(self._net(x).softmax(dim=1), *x.shape[-2:])
+            labels = prob.max(dim=1).indices  # argmax over a non-inner dim is ~7× slower on the CPU
         p, lab = prob.numpy(), labels.numpy()
         return (lab[0], p[0]) if single else (lab, p)
 
