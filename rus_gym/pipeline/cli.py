@@ -240,7 +240,7 @@ def _csa(args: argparse.Namespace) -> int:
     a = phantom_atlas() if args.atlas == "moruss_body" else atlas()
     targets = args.targets or (["liver", "heart", "femoral_vein_left"] if args.atlas == "moruss_body" else
                                ["liver", "kidney_right", "kidney_left", "femur_right", "femur_left"])
-    cmap = capability_map(args.robot)
+    cmap = capability_map(args.robot, n_samples=args.map_samples, position_step=args.map_step_mm * 1e-3)
     lut: dict[str, Any] = {}
     meta: dict[str, Any] = {"tool": "rus_gym.pipeline csa", "robot": args.robot, "atlas": args.atlas,
                             "grid_m": args.grid_mm * 1e-3, "n_orientations": args.n_orientations,
@@ -335,6 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--gamma", type=float, default=0.95, help="coverage threshold of the valid set")
     c.add_argument("--w-m", type=float, default=0.5, help="weight of the normalised manipulability")
     c.add_argument("--w-r", type=float, default=0.5, help="weight of the normalised robustness")
+    c.add_argument("--map-samples", type=int, default=1 << 23,
+                   help="capability map: forward-kinematics samples (built once, cached)")
+    c.add_argument("--map-step-mm", type=float, default=15.0, help="capability map: (r, z) cell size (mm)")
     c.set_defaults(func=_csa)
     e = sub.add_parser("explore", help="MORUSS II-C-1/2: couch plane, body frame (+ atlas registration)")
     e.add_argument("--cloud", required=True, help="room/body cloud with z up (.ply/.pcd/.xyz/.npy)")

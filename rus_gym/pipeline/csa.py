@@ -22,8 +22,9 @@ Choices where the paper is silent (all arguments of :func:`csa`):
   (:func:`rus_gym.ultrasound.probes.convex_probe`: 50 mm radius, 60° sector, 15 cm depth, 3.5 MHz) images from
   ``s`` when it stands orthogonally on the skin, swept over its free rotation about the beam: the spherical
   sector shell with apex at the face's centre of curvature ``s + R n``, axis ``−n``, half-angle 30°, ranges
-  ``[R, R + depth]`` from the apex. Shadowing by bone or gas is not modelled (neither is it in the paper's
-  ``C_i``).
+  ``[R, R + depth]`` from the apex, limited to target points the sound reaches through tissue (the segment
+  from ``s`` stays under the skin's height field: no window across the air between the thighs or beside the
+  flanks). Shadowing by bone or gas inside the body is not modelled (neither is it in the paper's ``C_i``).
 * **Skin surface**: the atlas skin vertices thinned on a 10 mm voxel grid, normals from a local plane fit
   (open3d, 30 neighbours) turned upward.
 * **Floor grid**: the atlas body's floor footprint ± ``margin`` (1 m) at ``grid``; headings ``2πk/n``. A pose is
@@ -78,6 +79,7 @@ __all__ = [
     "CAPABILITY_VERSION",
     "CapabilityMap",
     "CsaResult",
+    "SkinHeight",
     "UsWindow",
     "arm_frame_windows",
     "capability_map",
@@ -686,10 +688,48 @@ def skin_samples(
     return np.asarray(down.points, dtype=np.float64), n
 
 
+@dataclass(frozen=True)
+class SkinHeight:
+    """The body's upper surface as a height field over the couch (max skin height per ``cell``; 0 = no body):
+    what a ray from the probe must stay under to stay in tissue."""
+
+    x0: float
+    y0: float
+    cell: float
+    z: FloatArray
+
+    @classmethod
+    def of(cls, surface: ArrayLike, cell: float = 0.008) -> SkinHeight:
+        p = np.asarray(surface, dtype=np.float64)
+        lo = p[:, :2].min(axis=0) - cell
+        ij = np.floor((p[:, :2] - lo) / cell).astype(np.intp)
+        z = np.zeros(tuple(int(v) for v in ij.max(axis=0) + 2))
+        np.maximum.at(z, (ij[:, 0], ij[:, 1]), p[:, 2])
+        return cls(float(lo[0]), float(lo[1]), float(cell), z)
+
+    def height(self, x: ArrayLike, y: ArrayLike) -> FloatArray:
+        i = np.floor((np.asarray(x) - self.x0) / self.cell).astype(np.intp)
+        j = np.floor((np.asarray(y) - self.y0) / self.cell).astype(np.intp)
+        ok = (i >= 0) & (i < self.z.shape[0]) & (j >= 0) & (j < self.z.shape[1])
+        return np.where(ok, self.z[np.clip(i, 0, self.z.shape[0] - 1), np.clip(j, 0, self.z.shape[1] - 1)], 0.0)
+
+
 def window_membership(
-    skin: ArrayLike, normals: ArrayLike, targets: ArrayLike, window: UsWindow | None = None
+    skin: ArrayLike,
+    normals: ArrayLike,
+    targets: ArrayLike,
+    window: UsWindow | None = None,
+    *,
+    surface: SkinHeight | None = None,
+    tolerance: float = 0.005,
+    n_ray_samples: int = 16,
 ) -> BoolArray:
-    """``V[s, t]``: target point ``t`` lies in the US window of skin point ``s`` (S×T, module docstring)."""
+    """``V[s, t]``: target point ``t`` lies in the US window of skin point ``s`` (S×T, module docstring).
+
+    With ``surface`` the sound must also reach ``t`` through tissue: ``n_ray_samples`` points of the segment
+    from ``s`` to ``t`` lie under the skin height field (+ ``tolerance``) — a window does not cross the air
+    between the thighs or outside the flanks.
+    """
     win = UsWindow.convex() if window is None else window
     s = np.asarray(skin, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
@@ -703,6 +743,13 @@ def window_membership(
         rho = np.linalg.norm(v, axis=2)
         along = -(v * n[i : i + step, None, :]).sum(axis=2)
         out[i : i + step] = (rho >= win.radius) & (rho <= win.radius + win.depth) & (along >= cos_half * rho)
+    if surface is not None and out.any():
+        si, ti = np.nonzero(out)
+        keep = np.ones(len(si), dtype=bool)
+        for f in (np.arange(n_ray_samples) + 1.0) / (n_ray_samples + 1.0):
+            q = s[si] + f * (t[ti] - s[si])
+            keep &= q[:, 2] <= surface.height(q[:, 0], q[:, 1]) + tolerance
+        out[si[~keep], ti[~keep]] = False
     return out
 
 
@@ -861,7 +908,7 @@ def csa(
     centre = tgt.mean(axis=0)
     rad = float(np.linalg.norm(tgt - centre, axis=1).max())
     near = np.linalg.norm(skin - centre, axis=1) <= rad + win.radius + win.depth
-    V = window_membership(skin[near], normals[near], tgt, win)
+    V = window_membership(skin[near], normals[near], tgt, win, surface=SkinHeight.of(atlas.surface))
     roi_rows = V.any(axis=1)
     if not roi_rows.any():
         raise DegenerateInputError(
