@@ -607,15 +607,21 @@ def build_subject(
 
 
 def make_subject(subject_id: int, *, cache: str | Path | bool | None = None) -> Subject:
-    """The virtual subject ``subject_id`` (0 ≤ id < 1200): deterministic, kept in memory and on disk.
+    """The virtual subject ``subject_id`` (0 ≤ id < 1300): deterministic, kept in memory and on disk.
 
-    See :data:`rus_gym.anatomy.params.SPLITS` for the train/val/test ids. Ids registered by
-    :func:`rus_gym.anatomy.imported.register` (imported CTs and label maps) load their directory.
+    See :data:`rus_gym.anatomy.params.SPLITS` for the train/val/test/ood ids. The bench phantoms' ids
+    (:data:`rus_gym.anatomy.phantoms.PHANTOM_IDS`, −1 … −7) give :func:`~rus_gym.anatomy.phantoms.phantom`.
+    Ids registered by :func:`rus_gym.anatomy.imported.register` (imported CTs and label maps) load their
+    directory.
     """
     from rus_gym.anatomy import imported
+    from rus_gym.anatomy.phantoms import PHANTOM_IDS, phantom
 
     if imported.is_imported(subject_id):
         return imported.load_imported(imported.imported_path(subject_id), int(subject_id))
+    for name, pid in PHANTOM_IDS.items():
+        if int(subject_id) == pid:
+            return phantom(name, cache=cache)
     params = draw_params(subject_id)
     mkey = (str(cache), cache_key("human", params.as_dict()))
     with _MEMORY_LOCK:

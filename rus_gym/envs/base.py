@@ -76,18 +76,23 @@ def parse_enum(argument: str, value: Any, enum: type[Enum]) -> Any:
 
 
 def resolve_subjects(subjects: str | int | os.PathLike[str] | Sequence[int | str | os.PathLike[str]]) -> list[int]:
-    """Subject ids from a split name or an explicit list of ids and imported subject directories
-    (:mod:`rus_gym.anatomy.imported`, registered here); unknown splits, ids and paths raise."""
+    """Subject ids from a split name, a bench phantom's name (:data:`rus_gym.anatomy.PHANTOMS`, e.g.
+    ``"cirs_thyroid_074"``: its id in :data:`~rus_gym.anatomy.PHANTOM_IDS`) or an explicit list of ids, phantom
+    names and imported subject directories (:mod:`rus_gym.anatomy.imported`, registered here); unknown splits,
+    names, ids and paths raise. Which phantoms an env can scan is the env's business (its ``_build_task``)."""
     from rus_gym.anatomy import (
         SPLITS,  # imported lazily: anatomy builds nothing at import time
         imported,
     )
+    from rus_gym.anatomy.phantoms import PHANTOM_IDS
 
     if isinstance(subjects, str) and subjects in SPLITS:
         return list(SPLITS[subjects])
+    if isinstance(subjects, str) and subjects in PHANTOM_IDS:
+        return [PHANTOM_IDS[subjects]]
     if isinstance(subjects, str | os.PathLike):
         if not Path(subjects).exists():
-            check_choice("subjects", subjects, [*SPLITS, "<imported subject directory>"])
+            check_choice("subjects", subjects, [*SPLITS, *PHANTOM_IDS, "<imported subject directory>"])
         return [imported.register(subjects)]
     ids = [subjects] if isinstance(subjects, int | np.integer) else list(subjects)
     if not ids:
@@ -97,6 +102,9 @@ def resolve_subjects(subjects: str | int | os.PathLike[str] | Sequence[int | str
         valid.update(r)
     out = []
     for s in ids:
+        if isinstance(s, str) and s in PHANTOM_IDS:
+            out.append(PHANTOM_IDS[s])
+            continue
         if isinstance(s, str | os.PathLike):
             if not Path(s).exists():
                 raise FileNotFoundError(f"subjects entry {str(s)!r} is neither a subject id nor an existing "
@@ -105,10 +113,12 @@ def resolve_subjects(subjects: str | int | os.PathLike[str] | Sequence[int | str
             continue
         if isinstance(s, bool) or not isinstance(s, int | np.integer):
             raise TypeError(f"subjects entries must be integer ids, got {s!r}")
-        if int(s) not in valid and not imported.is_imported(int(s)):
+        if int(s) not in valid and int(s) not in PHANTOM_IDS.values() and not imported.is_imported(int(s)):
             lo = min(valid)
             hi = max(valid)
-            raise ValueError(f"subject id {s} is not a known subject; allowed: integers in [{lo}, {hi}]")
+            raise ValueError(f"subject id {s} is not a known subject; allowed: integers in [{lo}, {hi}], a phantom's "
+                             f"id or name ({', '.join(f'{n}={i}' for n, i in PHANTOM_IDS.items())}) or an imported "
+                             "subject directory")
         out.append(int(s))
     return out
 
