@@ -76,3 +76,74 @@ def arus_trajectory_s() -> Result:
     t = median_time(run, warmup=1, repeat=5)
     return Result(t, extra={"points": float(len(cap.points_camera)), "poses": float(out["poses"]),
                             "roi_points": float(out["roi_points"])})
+
+
+@register("pipeline.moruss.csa_s", unit="s")
+def csa_s() -> Result:
+    """MORUSS II-B: the full CSA of the liver on the atlas at the paper's resolution (50 mm floor, 8 headings,
+    10 mm skin), one core, the capability map read from the cache (its one-off build time reported beside
+    it); target ≤ 120 s (the paper took 11.86 h). Beside it: agreement of the map's reachability verdicts
+    with per-pose DLS IK on 200 random (valid base pose × ROI window) pairs and 200 random (evaluated pose ×
+    ROI window) pairs."""
+    from rus_gym.anatomy.atlas import atlas
+    from rus_gym.pipeline import csa as C
+
+    t0 = time.perf_counter()
+    cmap = C.capability_map()
+    t_map = time.perf_counter() - t0
+    a = atlas()
+    out: dict[str, C.CsaResult] = {}
+
+    def run() -> None:
+        out["r"] = C.csa(a, "liver", cmap=cmap)
+
+    t = median_time(run, warmup=0, repeat=1)
+    c0 = time.process_time()
+    run()
+    cpu = time.process_time() - c0
+    r = out["r"]
+    rng = np.random.default_rng(0)
+    evaluated = np.flatnonzero(r.feasible & (r.coverage > 0))
+    agree = {}
+    for name, pool in (("valid", np.flatnonzero(r.valid)), ("evaluated", evaluated)):
+        ks = rng.choice(pool, 200)
+        js = rng.integers(0, len(r.roi), 200)
+        p, d = C.arm_frame_windows(r, ks, js, cmap)
+        agree[name] = C.ik_agreement(cmap, p, d, n_seeds=6)["agreement"]
+    k = r.b_star_index
+    return Result(t, extra={
+        "target_s": 120.0, "paper_s": 11.86 * 3600, "cpu_s": cpu, "map_s_this_run": t_map,
+        "base_poses": float(len(r.base_poses)), "evaluated_poses": float(len(evaluated)),
+        "roi_points": float(len(r.roi)), "ik_agreement_valid": agree["valid"],
+        "ik_agreement_evaluated": agree["evaluated"], "coverage_b_star": float(r.coverage[k]),
+        "b_star": ", ".join(f"{v:.3f}" for v in r.b_star), "load_avg_1min": os.getloadavg()[0]})
+
+
+@register("pipeline.moruss.register_s", unit="s")
+def register_s() -> Result:
+    """MORUSS II-C-2: scale + ICP of the atlas skin to the explored body cloud of test subject 1100 (4 Azure
+    Kinect views); median of 3. Beside it: the liver's ASSD to the true liver (6 mm surface voxels)."""
+    from rus_gym.anatomy.atlas import atlas, structure_points
+    from rus_gym.anatomy.subject import make_subject
+    from rus_gym.pipeline import moruss as M
+    from rus_gym.world import build_scene
+
+    s = make_subject(1100)
+    scene = build_scene(s.heightmap, robot="ur3_mobile", probe="convex", camera="none")
+    t0 = time.perf_counter()
+    ex = M.explore_body(scene, n_views=4, seed=0)
+    t_explore = time.perf_counter() - t0
+    a = atlas()
+    out: dict[str, M.AtlasRegistration] = {}
+
+    def run() -> None:
+        out["r"] = M.register_atlas(a, ex)
+
+    t = median_time(run, warmup=1, repeat=3)
+    reg = out["r"]
+    T = scene.T_world_body
+    true = structure_points(s, "liver", 10**6) @ T[:3, :3].T + T[:3, 3]
+    d = M.assd(reg.structure("liver"), true, surface_spacing=0.006)
+    return Result(t, extra={"explore_s": t_explore, "scale": reg.scale, "fitness": reg.fitness,
+                            "inlier_rmse_mm": 1e3 * reg.inlier_rmse, "liver_assd_mm": 1e3 * d,
+                            "body_points": float(len(ex.body_points))})

@@ -242,7 +242,10 @@ def _csa(args: argparse.Namespace) -> int:
                                ["liver", "kidney_right", "kidney_left", "femur_right", "femur_left"])
     cmap = capability_map(args.robot, n_samples=args.map_samples, position_step=args.map_step_mm * 1e-3)
     lut: dict[str, Any] = {}
+    from rus_gym.pipeline.csa import CAPABILITY_VERSION
+
     meta: dict[str, Any] = {"tool": "rus_gym.pipeline csa", "robot": args.robot, "atlas": args.atlas,
+                            "capability": CAPABILITY_VERSION,
                             "grid_m": args.grid_mm * 1e-3, "n_orientations": args.n_orientations,
                             "gamma": args.gamma, "w_m": args.w_m, "w_r": args.w_r, "per_target": {}}
     for t in targets:
