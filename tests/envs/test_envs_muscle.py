@@ -357,3 +357,19 @@ def test_force_heat_map_writes_a_png(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="probe_width"):
         force_heat_map(pos, dirs, np.full(50, 3.0), -1.0, tmp_path / "x.png")
+
+
+@pytest.mark.slow
+def test_unet_segmentation_runs_once_per_step_on_a_forearm():
+    """The shipped fast U-Net as the env's segmenter (builds subject 1100's task: slow)."""
+    from rus_gym.envs.muscle import MuscleEnv
+
+    env = MuscleEnv(subjects=[1100], obs_mode="features", segmentation="unet")
+    env.reset(seed=0)
+    q = []
+    for _ in range(40):
+        _, _, term, _, info = env.step(np.zeros(3))
+        q.append(info["image_quality"])
+        assert not term
+    assert np.mean(q[10:]) > 0.5  # the extensors and bone segmented against the truth
+    assert env.task.segmenter is not None and env.task.classes == env.task.segmenter.classes
