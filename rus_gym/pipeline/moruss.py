@@ -28,10 +28,14 @@ it). Pixels on the robot or the probe are dropped, as a robot's self-filter (ROS
 
 **Atlas registration (§II-C-2).** :func:`register_atlas`: the atlas skin is put into the subject's body frame
 by the same frame rule, scaled uniformly by the ratio of the body lengths (extent along the body y, 1st–99th
-percentile; height is what organ positions follow best), then aligned by point-to-plane ICP (open3d, 4 cm
-then 1.5 cm correspondence distance). ``T_world_atlas = T_icp · T_world_body · S(s) · T_body_atlas`` is a
-similarity: its 3×3 block is ``s·R``. The atlas structures map to the world as ``world O_i = T_world_atlas ·
-atlas O_i`` (§II-C-2).
+percentile; height is what organ positions follow best), then aligned by robust point-to-plane ICP (open3d;
+10 cm, 4 cm, 1.5 cm correspondence distance, Tukey loss k = 2 cm). The robust loss matters for bodies
+unlike the atlas: on an obese test subject (1102, BMI 33) least-squares ICP gives a left-femur ASSD of 36 mm,
+the Tukey ICP 9 mm; over test subjects 1100–1104 the mean ASSD of the five targets is 10.4 mm for the scaled
+frame alignment alone, 8.3 mm with least-squares ICP and 7.6 mm with the Tukey ICP. (Adding the couch around
+the body to the ICP, to pin height and roll, made it worse: 15.3 mm.)
+``T_world_atlas = T_icp · T_world_body · S(s) · T_body_atlas`` is a similarity: its 3×3 block is ``s·R``.
+The atlas structures map to the world as ``world O_i = T_world_atlas · atlas O_i`` (§II-C-2).
 
 **ASSD (Table 2).** :func:`assd`: the average symmetric surface distance ``(Σ_a d(a, B) + Σ_b d(b, A)) /
 (|A| + |B|)`` between two point sets; with ``surface_spacing`` each volumetric set is first reduced to its
@@ -402,10 +406,13 @@ def register_atlas(
     atlas: Atlas,
     exploration: Exploration,
     *,
-    max_distances: tuple[float, ...] = (0.04, 0.015),
+    max_distances: tuple[float, ...] = (0.10, 0.04, 0.015),
+    tukey_k: float | None = 0.02,
     voxel: float = 0.008,
 ) -> AtlasRegistration:
-    """Scale, then ICP, of the atlas skin to the subject's body cloud (module docstring)."""
+    """Scale, then ICP, of the atlas skin to the subject's body cloud (module docstring). ``max_distances``: the
+    ICP stages' correspondence distances (m; empty: the scaled frame alignment alone); ``tukey_k``: the Tukey
+    loss width (m) of the robust point-to-plane ICP, ``None`` for plain least squares."""
     if len(exploration.body_points) < 50:
         raise DegenerateInputError(
             f"exploration.body_points has {len(exploration.body_points)} points; allowed: at least 50")
@@ -423,16 +430,16 @@ def register_atlas(
     tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * voxel, max_nn=30))
     tgt.orient_normals_to_align_with_direction(exploration.couch_plane[:3])
     reg = o3d.pipelines.registration
+    est = (reg.TransformationEstimationPointToPlane() if tukey_k is None else
+           reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=positive("tukey_k", tukey_k))))
     T_icp = np.eye(4)
-    res = None
     for dmax in max_distances:
-        res = reg.registration_icp(src, tgt, float(dmax), T_icp,
-                                   reg.TransformationEstimationPointToPlane(),
+        res = reg.registration_icp(src, tgt, positive("max_distances", dmax), T_icp, est,
                                    reg.ICPConvergenceCriteria(max_iteration=60))
         T_icp = np.asarray(res.transformation)
-    assert res is not None
-    return AtlasRegistration(T_world_atlas=T_icp @ T0, scale=float(s), fitness=float(res.fitness),
-                             inlier_rmse=float(res.inlier_rmse), atlas=atlas)
+    ev = reg.evaluate_registration(src, tgt, float(max_distances[-1]) if max_distances else 0.015, T_icp)
+    return AtlasRegistration(T_world_atlas=T_icp @ T0, scale=float(s), fitness=float(ev.fitness),
+                             inlier_rmse=float(ev.inlier_rmse), atlas=atlas)
 
 
 def base_pose_in_world(b_star: ArrayLike, registration: AtlasRegistration) -> tuple[float, float, float]:
