@@ -420,7 +420,6 @@ def capability_map(
     #    cells from their own sample's configuration, empty neighbours from a reachable neighbour's, repeated
     #    while the set grows — so a cell is reachable iff its centre is (not: iff some sample fell in it)
     shape4 = (nr, nz, n_u, n_psi)
-    centres_p, centres_a = _cell_centres(table)
     checked = np.zeros(w.size, dtype=bool)
     for _ in range(refine_passes):
         filled = (w >= 0).reshape(shape4)
@@ -452,8 +451,9 @@ def capability_map(
         bidx = np.flatnonzero(boundary)
         todo = np.concatenate([bidx, fidx[nb_best >= 0]])
         q0 = np.concatenate([seeds[bidx], seeds[nb_best[nb_best >= 0]]]).astype(np.float64)
+        cp, ca = _cell_centres(table, todo)
         q, ok_ik, w_ik = _ik_kernel(np.ascontiguousarray(chain.placements), np.array(chain.axes, dtype=np.int64),
-                                    np.ascontiguousarray(chain.M_probe), centres_p[todo], centres_a[todo], q0,
+                                    np.ascontiguousarray(chain.M_probe), cp, ca, q0,
                                     chain.lower, chain.upper, 40, 1e-3, 1e-2)
         w[todo] = np.where(ok_ik, w_ik, -1.0).astype(np.float32)
         seeds[todo[ok_ik]] = q[ok_ik]
@@ -463,18 +463,17 @@ def capability_map(
     return table
 
 
-def _cell_centres(table: CapabilityMap) -> tuple[FloatArray, FloatArray]:
-    """Probe position (at azimuth 0) and beam direction of every cell centre, flat (C, 3) each."""
+def _cell_centres(table: CapabilityMap, flat: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
+    """Probe position (at azimuth 0) and beam direction of the centres of cells ``flat`` (C, 3) each."""
     nr, nz, nu, npsi = table.shape
-    r = (np.arange(nr) + 0.5) * table.position_step
-    z = table.z0 + (np.arange(nz) + 0.5) * table.position_step
-    u = -1.0 + (np.arange(nu) + 0.5) * 2.0 / nu
-    psi = -np.pi + (np.arange(npsi) + 0.5) * 2 * np.pi / npsi
-    R, Z, U, PSI = np.meshgrid(r, z, u, psi, indexing="ij")
-    p = np.stack([R.ravel(), np.zeros(R.size), Z.ravel()], axis=1)
-    s = np.sqrt(1.0 - U.ravel() ** 2)
-    a = np.stack([s * np.cos(PSI.ravel()), s * np.sin(PSI.ravel()), U.ravel()], axis=1)
-    return p, a
+    ir, iz, iu, ipsi = np.unravel_index(flat, table.shape)
+    r = (ir + 0.5) * table.position_step
+    z = table.z0 + (iz + 0.5) * table.position_step
+    u = -1.0 + (iu + 0.5) * 2.0 / nu
+    psi = -np.pi + (ipsi + 0.5) * 2 * np.pi / npsi
+    s = np.sqrt(1.0 - u**2)
+    return (np.stack([r, np.zeros(len(r)), z], axis=1),
+            np.stack([s * np.cos(psi), s * np.sin(psi), u], axis=1))
 
 
 def _dilate4(mask: BoolArray) -> BoolArray:
