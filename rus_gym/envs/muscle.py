@@ -150,7 +150,8 @@ FEATURES = FeatureTable([
     _feature("phase", 0.0, 1.0, lambda e: PHASES.index(e._phase) / 2.0, "scan 0, local re-scan 0.5, global 1"),
     _feature("law_depth", -1.0, 1.0, lambda e: e._law_depth / e.max_depth,
              "the PI law's adjustment p_adj (Eq. 6) for this step, action units"),
-    _feature("seg_confidence", 0.0, 1.0, lambda e: e._seg_conf, "mean segmentation confidence per class",
+    _feature("seg_confidence", 0.0, 1.0, lambda e: e._seg_conf,
+             "per class, the mean top-class probability over its segmented pixels",
              size=N_CLASS_SLOTS),
     _feature("seg_area", 0.0, 1.0, lambda e: e._seg_area, "segmented area per class / frame area",
              size=N_CLASS_SLOTS),
@@ -562,8 +563,8 @@ class MuscleEnv(RusEnv):
         C = self._n_classes
         flat_lab = lab.ravel()
         counts = np.bincount(flat_lab, minlength=C)[:C].astype(np.float64)
-        p_lab = np.take_along_axis(prob.reshape(C, -1), flat_lab[None].astype(np.int64), 0)[0]
-        sums = np.bincount(flat_lab, weights=p_lab, minlength=C)[:C]
+        # confidence: the top class probability, averaged over the pixels segmented as each class
+        sums = np.bincount(flat_lab, weights=prob.reshape(C, -1).max(axis=0), minlength=C)[:C]
         conf = np.zeros(N_CLASS_SLOTS)
         area = np.zeros(N_CLASS_SLOTS)
         on = counts[1:] > 0
