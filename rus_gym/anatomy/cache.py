@@ -8,22 +8,24 @@ match raises :class:`~rus_gym.errors.CorruptFileError`, and the caller rebuilds 
 Label arrays are stored zlib-compressed (level 1: label maps are long runs, so this is fast and small).
 Writes go to a temporary file first and are renamed into place, so a crash never leaves half a file.
 
-Memory-mapped store (issue #18). A volume's ``.npz`` is the entry; the first time a volume is loaded on a
-machine, :func:`load_volume` also writes its labels uncompressed beside it (``<name>.labels.npy``, with
-``<name>.map.json``: grid, name, the SHA-256 of the labels and the digest of the ``.npz`` it came from) and
-from then on maps that file read-only (``np.load(mmap_mode="r")``). Every process of the machine then shares
-one copy of a subject's volumes in the page cache instead of holding a private decompressed copy each, and a
-load costs a header read instead of a decompression. Checks: the labels' SHA-256 is computed when the mapped
-copy is written and verified the first time a process maps the file (per file version: path, inode, size,
-mtime); a mismatch, or a ``.npz`` whose digest no longer matches the ``.map.json`` (it was rebuilt), drops the
-mapped copy and writes it again from the verified ``.npz``. Mapped copies are derived data: uncompressed, a
-subject's cardiac volumes take about 80 MB, so the copies are kept within ``$RUS_GYM_MAPPED_GB`` (default
-16 GB; least recently used first out — a process that maps a removed file keeps its mapping). Set
-``RUS_GYM_MMAP=0`` to load private copies as before.
+Memory-mapped store (issue #18). A volume's ``.npz`` is the entry; the first time a volume is loaded on a machine,
+:func:`load_volume` also writes its labels uncompressed beside it (``<name>.labels.npy``, with ``<name>.map.json``:
+grid, name, the SHA-256 of the labels and the digest of the ``.npz`` it came from) and from then on maps that file
+read-only (``np.load(mmap_mode="r")``). Every process of the machine then shares one copy of a subject's volumes in
+the page cache instead of holding a private decompressed copy each, and a load costs a header read instead of a
+decompression. Checks: the labels' SHA-256 is computed when the mapped copy is written and verified at the first
+read of each file version (inode, size, mtime) on the machine: the ``.map.json`` records the version it verified,
+and a copy that was rewritten, replaced or touched since is verified again before it is used (once per process); a
+mismatch, or a ``.npz`` whose digest no longer matches the ``.map.json`` (it was rebuilt), drops the mapped copy
+and writes it again from the verified ``.npz``. Mapped copies are derived data: uncompressed, a subject's cardiac
+volumes take about 80 MB, so the copies are kept within ``$RUS_GYM_MAPPED_GB`` (default 16 GB; least recently used
+first out — a process that maps a removed file keeps its mapping). Set ``RUS_GYM_MMAP=0`` to load private copies as
+before.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -228,8 +230,9 @@ def _write_mapped(raw: Path, meta: Path, vol: LabelVolume, source_digest: str) -
         "sha256": _sha256(labels),
         "source_digest": source_digest,
     }
+    doc["verified"] = list(_file_version(raw)[1:])  # the digest is of the verified arrays just written
     write_atomic(meta, json.dumps(doc))
-    _verified_mark(raw)  # this process computed the digest from the verified arrays it wrote
+    _verified_mark(raw)
     prune_mapped(mapped_budget_bytes(), keep=raw)
 
 
@@ -259,12 +262,14 @@ def _map(raw: Path, meta: Path, source_digest: str) -> LabelVolume | None:
             raise CorruptFileError(f"mapped copy {raw} has shape {labels.shape} {labels.dtype}, not {doc['shape']}")
         version = _file_version(raw)
         with _VERIFIED_LOCK:
-            checked = version in _VERIFIED
+            checked = version in _VERIFIED or doc.get("verified") == list(version[1:])
         if not checked:
             if _sha256(labels) != doc["sha256"]:
                 raise CorruptFileError(f"mapped copy {raw} fails its digest check")
             with _VERIFIED_LOCK:
                 _VERIFIED.add(version)
+            with contextlib.suppress(OSError):  # the machine's first read of this version: later ones trust it
+                write_atomic(meta, json.dumps({**doc, "verified": list(version[1:])}))
         os.utime(meta)  # last use, for the least-recently-used pruning
         return LabelVolume(labels=labels, spacing=np.array(doc["spacing"]), origin=np.array(doc["origin"]),
                            name=str(doc["name"]))

@@ -1,4 +1,6 @@
-"""Benchmarks of the environments: ``env.<id>.steps_per_s``, ``env.<id>.reset_s``, ``env.<id>.async2_speedup``."""
+"""Benchmarks of the environments: ``env.<id>.steps_per_s``, ``env.<id>.reset_s``, ``env.<id>.async2_speedup``,
+``env.RusCardiac-v0.reset_new_subject_s`` (issue #18: median reset onto a built subject of the store that this
+process has not loaded yet — its volumes memory-mapped, its plan read — against the same with private copies)."""
 
 from __future__ import annotations
 
@@ -86,6 +88,55 @@ def cardiac_async_speedup() -> Result:
 
     one, two = rate(1), rate(2)
     return Result(two / one, extra={"steps_per_s_1": one, "steps_per_s_2": two})
+
+
+def _new_subject_resets(conn: object, env_id: str, ids: list[int], mmap: bool) -> None:
+    """In a fresh process: warm up on ``ids[0]``, then reset once onto each other subject; send the times."""
+    import os
+
+    os.environ["RUS_GYM_MMAP"] = "1" if mmap else "0"
+    import rus_gym  # noqa: F401
+
+    env = gym.make(env_id, subjects=ids)
+    env.reset(seed=0, options={"subject": ids[0]})  # compiled kernels, first MuJoCo model
+    times = []
+    for s in ids[1:]:
+        t0 = time.perf_counter()
+        env.reset(seed=0, options={"subject": s})
+        times.append(time.perf_counter() - t0)
+    env.close()
+    conn.send(times)  # type: ignore[attr-defined]
+
+
+def _fresh_process_resets(env_id: str, ids: list[int], mmap: bool) -> list[float]:
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    parent, child = ctx.Pipe()
+    p = ctx.Process(target=_new_subject_resets, args=(child, env_id, ids, mmap))
+    p.start()
+    times: list[float] = parent.recv()
+    p.join()
+    return times
+
+
+@register(f"env.{_CARDIAC}.reset_new_subject_s", unit="s")
+def cardiac_reset_new_subject_s() -> Result:
+    """Median reset onto a built train subject not yet in the process (store: volumes memory-mapped, plan
+    cached); reference: the same subjects with private copies (``RUS_GYM_MMAP=0``). Target ≤ 0.5 s (#18)."""
+    from rus_gym.anatomy import subject_ids
+    from rus_gym.anatomy.bench import prepare_store
+    from rus_gym.bench import Reference
+
+    ids = subject_ids("train")[:7]
+    prepare_store(_CARDIAC, ids)
+    mapped = _fresh_process_resets(_CARDIAC, ids, mmap=True)
+    private = _fresh_process_resets(_CARDIAC, ids, mmap=False)
+    return Result(
+        float(np.median(mapped)),
+        reference=Reference("private copies (RUS_GYM_MMAP=0)", float(np.median(private)), "s"),
+        extra={"max_s": float(np.max(mapped)), "n_subjects": len(mapped)},
+    )
 
 
 assert {_CARDIAC, _SWEEP} <= {s["id"] for s in rus_gym.ENVIRONMENTS}

@@ -79,6 +79,23 @@ def test_a_damaged_copy_is_caught_on_first_read_and_rewritten(store, monkeypatch
         assert np.array_equal(cache.load_volume(path).labels, vol.labels)  # the rewritten copy passes
 
 
+def test_the_machines_first_read_is_trusted_by_later_processes(store, monkeypatch):
+    path, vol = _entry(store, "a", 6)
+    cache.load_volume(path)  # writes the copy (digest of the verified arrays) and records the verified version
+    monkeypatch.setattr(cache, "_VERIFIED", set())  # another process
+
+    def no_hash(a):
+        raise AssertionError("a verified version is not hashed again")
+
+    monkeypatch.setattr(cache, "_sha256", no_hash)
+    assert np.array_equal(cache.load_volume(path).labels, vol.labels)
+    raw = path.with_name("cardiac.labels.npy")
+    os.utime(raw, ns=(1, 1))  # the copy changed since (another version): verified again
+    monkeypatch.setattr(cache, "_VERIFIED", set())
+    with pytest.raises(AssertionError, match="not hashed again"):
+        cache.load_volume(path)
+
+
 def test_a_rebuilt_entry_replaces_its_stale_copy(store):
     path, _ = _entry(store, "a", 2)
     cache.load_volume(path)
