@@ -84,7 +84,8 @@ image where the frame is visible (coupled, not shadowed, echo above the noise fl
 (unless that would take more than half of it: thin bone echoes stay) or dilated by one pixel or left as is
 (probability 1/3 each per frame), classes under 4 pixels dropped, and the
 confidence the 5 × 5 box-smoothed one-hot of the result. ``"unet"``: the shipped fast U-Net
-(:func:`rus_gym.segmentation.load_segmenter`, about 4 ms per frame on one core), once per step.
+(:func:`rus_gym.segmentation.load_segmenter`; shipped for ``forearm`` so far) once per step on one torch thread
+(20 steps/s measured on the shared 2-core machine against about 90 with the noise model).
 
 ## Version History
 * v0: initial release.
