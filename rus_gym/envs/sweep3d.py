@@ -1,10 +1,16 @@
-"""RusSweep3D-v0 — Huang et al.'s skin-inspired 3-D sweep (001_42faa4cbf2bf5233.txt) of a subject's forearm.
+"""RusSweep3D-v0 — Huang et al.'s skin-inspired 3-D sweep (001_42faa4cbf2bf5233.txt) of a subject's forearm or
+one of the paper's phantoms.
 
 ## Description
-A UR5 carries the 38 mm linear probe (L9-4/38) with Huang's two edge force sensors along one straight sweep
-over the subject's left forearm. At reset the paper's planning stage runs on a simulated Kinect capture (scan
-range by R > G > B, the single-sweep rule, poses from triangle normals; :mod:`rus_gym.envs.plans.huang`),
-cached per subject. During the episode the probe advances along the sweep at ``scan_speed`` and Huang's
+A UR5 carries the 38 mm linear probe (L9-4/38, imaging depth 40 mm as in III-A) with Huang's two edge force
+sensors along one straight sweep over the subject's left forearm, or over a bench phantom of the paper
+(``subjects="cirs_thyroid_074"``, ``"cirs_breast_073"``, ``"cirs_lumbar_034"``; also the ARUS forearm
+phantoms). At reset the paper's planning stage runs on a simulated Kinect capture (scan range by R > G > B,
+the single-sweep rule, poses from triangle normals; :mod:`rus_gym.envs.plans.huang`), cached per subject.
+The target (:data:`TARGETS`): the forearm muscles; the thyroid lobes and isthmus with the cyst and the lesion
+inside them; the breast's glandular tissue with its cysts and masses; the lumbar vertebrae (bone: the
+laminae, spinous and transverse processes within the 40 mm depth).
+During the episode the probe advances along the sweep at ``scan_speed`` and Huang's
 two-sensor rule (section II-E, :func:`rus_gym.control.two_sensor.two_sensor_adjustment`, integrated as in
 Fig. 8) keeps both edge forces in the band around ``f_target``; the agent acts on the probe's tilt and depth on
 top of the rule (``action_mode="residual"``) or instead of it (``"absolute"``). Every frame is recorded with
@@ -24,7 +30,10 @@ Accumulated tilts are limited to ±``max_tilt_deg``. In residual mode the rule's
 index 0 and its integrated translation to index 2.
 
 ## Observation Space
-``"image"``: ``Box(0, 255, (1, 128, 128), uint8)``; ``"features"``: :data:`FEATURES` (the two edge forces, the
+``"image"``: ``Box(0, 255, (1, image_size, image_size), uint8)`` (128 by default: the simulator's square frame,
+0.31 mm pixels over the 40 mm field — the speed RL needs; :meth:`SweepEnv.tracked_frames` with
+``frame="sonix"`` gives the paper's 488 × 356 Sonix frame, resampled from it);
+``"features"``: :data:`FEATURES` (the two edge forces, the
 wrench, the tilt state and depth, progress, the rule's commands for the step, the per-column coupling of the
 frame in 16 bins, and the target coverage so far); ``"dict"``: both.
 
@@ -45,17 +54,30 @@ The probe on the sweep's first pose, pressed by the indentation of 5 N on the wh
 ## Episode End
 Termination: the total contact force (which bounds each edge force) above ``force_abort`` (15 N), or contact
 lost for longer than ``contact_loss_s``. Truncation: the end of the sweep. The last step's ``info`` carries
-``final_coverage``.
+``final_coverage`` and the metrics of the episode's reconstructed volume (:meth:`SweepEnv.volume_metrics`,
+computed once, at the end):
+
+* ``final_empty_fraction`` — empty voxels inside the target under the swept field of view (Huang's Fig. 12):
+  the tracked frames reconstructed by pixel nearest-neighbour (no hole filling, so a gap stays a gap) into the
+  1 mm coverage grid, the pixels of uncoupled scanlines (coupling < 0.5: black on a scanner) carrying no data;
+* ``final_dice`` — Dice of the thresholded target against its labels: the reconstruction thresholded midway
+  between the reference's mean grey inside and outside the target, within the swept field of view;
+* ``final_intensity_rmse`` — RMS grey difference (0–255) from a noise-free reference sweep over the target's
+  voxels both filled: the same poses and labels with every pixel at its tissue's expected grey (a line in
+  depth per tissue and visibility, fitted once per subject to frames rendered along the planned sweep with
+  every element coupled) — the speckle, noise and the face's partial coupling are what differ;
+* ``n_frames`` — the tracked frames (one per control step and the reset frame).
 
 ## Arguments
-``subjects``, ``obs_mode``, ``action_mode``, ``scan_speed`` (m/s, 0.005), ``f_target`` (N, 1.5), ``f_band``
+``subjects`` (ids, a split, or phantom names), ``obs_mode``, ``action_mode``, ``image_size`` (128),
+``scan_speed`` (m/s, 0.005), ``f_target`` (N, 1.5), ``f_band``
 (N, 0.5: the band [1, 2] N at the low end of Huang's [1, 8] N — on a forearm narrower than the 38 mm face
 the edge sensors carry a tenth of the whole-face force each, so higher targets press the face past the 15 N
 abort), ``max_tilt_step_deg`` (1), ``max_tilt_deg`` (10), ``max_depth_mm`` (4), weights ``w_coverage,
 w_coupling, w_force, w_action``, ``render_mode``, ``force_abort``, ``contact_loss_s``, ``task_cache_size``.
 
 ## Version History
-* v0: initial release (forearm sweeps; the papers' phantoms are to follow).
+* v0: initial release; the paper's phantoms, the 40 mm depth, the Sonix frame and the volume metrics added.
 """
 
 from __future__ import annotations
@@ -83,6 +105,22 @@ VOXEL = 0.001
 TARGET_TISSUES = ("muscle", "extensor_carpi_ulnaris", "extensor_digiti_minimi", "extensor_digitorum",
                   "extensor_carpi_radialis_brevis")
 """The forearm muscles (the target of the sweep)."""
+TARGETS: dict[str, tuple[str, ...]] = {
+    "forearm": TARGET_TISSUES,
+    "cirs_thyroid_074": ("thyroid", "cyst", "lesion"),
+    "cirs_breast_073": ("breast", "cyst", "lesion"),
+    "cirs_lumbar_034": ("bone",),
+    "arus_forearm_simple": ("pva",),
+    "arus_forearm_realistic": TARGET_TISSUES[1:],
+}
+"""Scanned object → target tissues (the thyroid phantom's cyst and lesion lie in its lobes, the breast's cysts and
+masses in its glandular tissue)."""
+PROBE_DEPTH = 0.04
+"""Imaging depth (m), III-A."""
+COUPLED = 0.5
+"""A scanline with coupling below this carries no data in the volume metrics (black on a scanner)."""
+N_REFERENCE_FRAMES = 24
+"""Frames along the planned sweep rendered once per subject to fit the noise-free reference's grey levels."""
 
 FEATURES = FeatureTable([
     Feature("edge_force", 0.0, 1.0, lambda e: e._reading.edges / 9.8, "edge forces (left, right) / 9.8 N", size=2),
@@ -122,6 +160,13 @@ class SweepTask:
     """Voxels of the coverage grid holding target tissue (ground truth)."""
     T_probe_image: NDArray[np.float64]
     pixel: float
+    name: str = "forearm"
+    """The scanned object: ``"forearm"`` or the phantom's name."""
+    col_line: NDArray[np.int64] | None = None
+    """Scanline of each image column (−1 outside the field of view)."""
+    fov: NDArray[np.bool_] | None = None
+    reference: NDArray[np.float32] | None = None
+    """``(256, 2, 2)``: per label and visibility (0/1) the noise-free grey ``a + b·row`` as ``(a, b)``."""
 
 
 class SweepEnv(RusEnv):
@@ -143,8 +188,17 @@ class SweepEnv(RusEnv):
         Signal("in_contact", "", None, "probe in contact with the skin"),
     )
     key_metrics: ClassVar[tuple[Metric, ...]] = (
+        Metric("mean_final_empty_fraction", "empty voxels in target", "", "lower",
+               "share of the target's voxels under the swept field of view left empty by the reconstruction "
+               "(Huang Fig. 12)"),
         Metric("mean_final_coverage", "target coverage", "", "higher",
-               "share of the target's voxels imaged by the end of the sweep (1 − empty-voxel fraction)"),
+               "share of the target's voxels imaged (visible) by the end of the sweep"),
+        Metric("mean_final_dice", "target Dice", "", "higher",
+               "Dice of the thresholded reconstruction against the target's labels"),
+        Metric("mean_final_intensity_rmse", "intensity RMSE", "", "lower",
+               "grey-value RMSE (0-255) of the reconstruction against a noise-free reference sweep"),
+        Metric("mean_n_frames", "frames", "", "higher",
+               "tracked frames of the sweep (fewer: it ended early)"),
         Metric("mean_forces_in_range", "both forces in [1, 8] N", "", "higher", "share of steps (Huang II-E)"),
         Metric("mean_image_quality", "coupling", "", "higher", "mean scanline coupling"),
     )
@@ -162,6 +216,7 @@ class SweepEnv(RusEnv):
         subjects: str | int | Sequence[int] = "train",
         obs_mode: str | ObsMode = ObsMode.DICT,
         action_mode: str | ActionMode = ActionMode.RESIDUAL,
+        image_size: int = 128,
         scan_speed: float = 0.005,
         f_target: float = 1.5,
         f_band: float = 0.5,
@@ -182,7 +237,10 @@ class SweepEnv(RusEnv):
         self._positive(scan_speed=scan_speed, f_target=f_target, f_band=f_band)
         self.w = self._weights(w_coverage=w_coverage, w_coupling=w_coupling, w_force=w_force, w_action=w_action)
         self.scan_speed, self.f_target, self.f_band = float(scan_speed), float(f_target), float(f_band)
-        self._setup_probe_scan(max_tilt_step_deg, max_tilt_deg, max_depth_mm, FEATURES.space())
+        if isinstance(image_size, bool) or int(image_size) != image_size or not 32 <= int(image_size) <= 1024:
+            raise ValueError(f"image_size={image_size!r}; allowed: an integer in [32, 1024] (pixels)")
+        self.image_size = int(image_size)
+        self._setup_probe_scan(max_tilt_step_deg, max_tilt_deg, max_depth_mm, FEATURES.space(), self.image_size)
 
     # ------------------------------------------------------------------------------------------------------
     def _build_task(self, subject_id: int) -> SweepTask:
@@ -190,18 +248,28 @@ class SweepEnv(RusEnv):
         from rus_gym.anatomy.imported import subject_seed
         from rus_gym.anatomy.tissues import label
         from rus_gym.envs.plans.huang import cached_sweep
+        from rus_gym.errors import UnknownNameError
         from rus_gym.ultrasound import Simulator, linear_probe
         from rus_gym.ultrasound.metrics import target_lut
         from rus_gym.world import build_scene
 
         subject = make_subject(subject_id)
+        if "forearm" in subject.windows:
+            name, window = "forearm", "forearm"
+        elif "phantom" in subject.windows:
+            name, window = subject.name, "phantom"
+            if name not in TARGETS:
+                raise UnknownNameError("phantom", name, [k for k in TARGETS if k != "forearm"])
+        else:
+            raise UnknownNameError("subject's scan window", ", ".join(subject.windows) or "(none)",
+                                   ["forearm", "phantom"])
         scene = build_scene(subject.heightmap, robot="ur5", probe="linear", camera="bracket",
                             keypoints=subject.keypoints, tissue_damping_ratio=0.1)
-        forearm = subject.windows["forearm"]
-        path = cached_sweep(subject_id, scene, forearm)
-        probe = linear_probe(out_size=128)
-        sim = Simulator(subject.volumes_for("forearm"), probe, seed=subject_seed(subject_id))
-        lut = target_lut([label(n) for n in TARGET_TISSUES])
+        vol = subject.windows[window]
+        path = cached_sweep(subject_id, scene, vol)
+        probe = linear_probe(out_size=self.image_size, depth=PROBE_DEPTH)
+        sim = Simulator(subject.volumes_for(window), probe, seed=subject_seed(subject_id))
+        lut = target_lut([label(n) for n in TARGETS[name]])
         # coverage grid: 1 mm voxels (body frame) around the sweep, down to the probe's depth
         pb = path[:, :3, 3] @ scene.T_body_world[:3, :3].T + scene.T_body_world[:3, 3]
         half = probe.width / 2 + 0.005
@@ -210,13 +278,20 @@ class SweepEnv(RusEnv):
         shape = tuple(int(np.ceil((h - l) / VOXEL)) + 1 for l, h in zip(lo, hi))
         ax = [lo[d] + VOXEL * np.arange(shape[d]) for d in range(3)]
         centres = np.stack(np.meshgrid(*ax, indexing="ij"), axis=-1).reshape(-1, 3)
-        target = lut[forearm.sample(centres)].reshape(shape)
+        target = lut[vol.sample(centres)].reshape(shape)
         x0, z0, px = probe.image_extent()
         # image frame (u along the columns = probe x, v along the rows = probe z) in the probe frame
         T_pi = np.eye(4)
         T_pi[:3, :3] = np.stack([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], axis=1)
         T_pi[:3, 3] = [x0 + 0.5 * px, 0.0, z0 + 0.5 * px]
-        return SweepTask(subject_id, scene, sim, path, lut, lo, shape, target, T_pi, px)  # type: ignore[arg-type]
+        n = probe.out_size
+        xc, _ = probe.pixel_to_probe(np.zeros(n), np.arange(n, dtype=np.float64))
+        line, _ = probe.beam_coordinates(xc, np.full(n, 0.5 * probe.depth))
+        col_line = np.where(line >= 0, np.rint(line), -1).astype(np.int64)
+        task = SweepTask(subject_id, scene, sim, path, lut, lo, shape, target, T_pi, px,  # type: ignore[arg-type]
+                         name=name, col_line=col_line, fov=sim.fov.copy())
+        task.reference = _reference_levels(task, INITIAL_FORCE / scene.tissue_stiffness).astype(np.float32)
+        return task
 
     def _reset_task(self, options: dict[str, Any]) -> dict[str, Any]:
         task: SweepTask = self.task
@@ -231,7 +306,11 @@ class SweepEnv(RusEnv):
         self._n_filled = 0
         self._n_target = max(int(task.target_voxels.sum()), 1)
         self._frames: list[NDArray[np.uint8]] = []
+        self._labels: list[NDArray[np.uint8]] = []
+        self._visible: list[NDArray[np.bool_]] = []
+        self._coupled: list[NDArray[np.bool_]] = []
         self._poses: list[NDArray[np.float64]] = []
+        self._volume_metrics: dict[str, float] | None = None
         self._history: list[tuple[float, float, float]] = []
         place_probe(task.scene, self._cmd.pose(self._follower.pose(), self._d0))
         self._sense()
@@ -247,6 +326,9 @@ class SweepEnv(RusEnv):
         T_body_probe = sc.T_body_world @ T_world_probe
         self._frame = fr = task.sim.render(T_body_probe, reading.coupling, force=reading.force, t=sc.time)
         self._frames.append(fr.bmode.copy())
+        self._labels.append(fr.labels.copy())
+        self._visible.append(fr.visible.copy())
+        self._coupled.append(reading.coupling >= COUPLED)
         self._poses.append(T_world_probe @ task.T_probe_image)
         cols = reading.coupling.reshape(N_COLUMN_BINS, -1).mean(axis=1)
         self._column_coupling = cols
@@ -308,7 +390,16 @@ class SweepEnv(RusEnv):
         return info
 
     def _end_info(self) -> dict[str, Any]:
-        return {"final_coverage": self._coverage_fraction()}
+        return {"final_coverage": self._coverage_fraction(), **self.volume_metrics()}
+
+    def volume_metrics(self) -> dict[str, float]:
+        """The episode's reconstructed volume against the ground truth (see "Episode End"), computed once per
+        episode (the first call after the sweep ends or whenever asked; cached until the next reset)."""
+        if self.task is None:
+            raise RuntimeError("volume_metrics() called before reset()")
+        if self._volume_metrics is None or self._volume_metrics["n_frames"] != len(self._frames):
+            self._volume_metrics = _volume_metrics(self)
+        return dict(self._volume_metrics)
 
     def _info(self) -> dict[str, Any]:
         edges = self._reading.edges
@@ -335,15 +426,41 @@ class SweepEnv(RusEnv):
     def _observe(self) -> Any:
         return self._compose_observation(self._frame.bmode, lambda: FEATURES.vector(self))
 
-    def tracked_frames(self) -> Any:
-        """The episode's B-scans with the world poses of their image planes, for
-        :func:`rus_gym.pipeline.reconstruct.reconstruct` (Huang IV)."""
+    def tracked_frames(self, frame: str = "observation", reference: str = "world") -> Any:
+        """The episode's B-scans with the poses of their image planes, for
+        :func:`rus_gym.pipeline.reconstruct.reconstruct` (Huang IV).
+
+        ``frame``: ``"observation"`` (the simulator's ``image_size``² frames, uint8 grey as float) or ``"sonix"``
+        (the paper's 488 × 356 frame, :func:`rus_gym.pipeline.huang.sonix_resample`, NaN off the field of view
+        and on uncoupled scanlines). ``reference``: ``"world"`` or ``"body"`` (the subject's frame, that of its
+        labels)."""
+        from rus_gym.errors import check_choice
+        from rus_gym.pipeline.huang import SONIX_SPACING, sonix_resample, sonix_T_probe_image
         from rus_gym.pipeline.reconstruct import TrackedFrames
 
+        check_choice("frame", frame, ("observation", "sonix"))
+        check_choice("reference", reference, ("world", "body"))
         if self.task is None:
             raise RuntimeError("tracked_frames() called before reset()")
-        px = self.task.pixel
-        return TrackedFrames(np.stack(self._frames), np.stack(self._poses), (px, px))
+        task: SweepTask = self.task
+        T = np.stack(self._poses)
+        if reference == "body":
+            T = task.scene.T_body_world @ T
+        px = task.pixel
+        if frame == "observation":
+            return TrackedFrames(np.stack(self._frames), T, (px, px))
+        x0, z0, _ = task.sim.probe.image_extent()
+        T_sonix = T @ np.linalg.inv(task.T_probe_image) @ sonix_T_probe_image()
+        images = sonix_resample(np.stack(self._frames), x0, z0, px, self._data_mask())
+        return TrackedFrames(images, T_sonix, SONIX_SPACING)
+
+    def _data_mask(self, start: int = 0, stop: int | None = None) -> NDArray[np.bool_]:
+        """``N×H×W``: pixels of frames ``start:stop`` with data (in the field of view, on coupled scanlines)."""
+        task: SweepTask = self.task
+        assert task.col_line is not None and task.fov is not None
+        coupled = np.stack(self._coupled[start:stop])  # N × n_lines
+        cols = np.where(task.col_line >= 0, coupled[:, np.maximum(task.col_line, 0)], False)  # N × W
+        return cols[:, None, :] & task.fov[None]
 
     def body_surface_points(self, step: int = 4) -> NDArray[np.float64]:
         """World points (N×3) of the subject's skin around the scan path(s) (for reports' 3D path plots)."""
@@ -362,3 +479,79 @@ class SweepEnv(RusEnv):
         labels = [Label(f"L {edges[0]:4.1f} N", 4, (200, 40, 40)), Label(f"R {edges[1]:4.1f} N", 90, (40, 160, 40)),
                   Label(f"cover {100 * self._coverage_fraction():4.1f} %", 180, (0, 0, 0))]
         return composite_frame(self._frame.bmode, scene_img, traces, labels)
+
+
+def _reference_levels(task: SweepTask, indentation: float) -> NDArray[np.float64]:
+    """The noise-free reference's grey levels (see "Episode End"): frames rendered along the planned sweep with
+    every element coupled; per label and visibility a least-squares line ``grey = a + b·row`` (a constant
+    where a group has fewer than 50 pixels spread over rows, the class's mean where it has none)."""
+    sim, sc = task.sim, task.scene
+    n_lab = 256
+    n_rows = sim.probe.out_size
+    sums = np.zeros((5, n_lab * 2))
+    ones = np.ones(sim.probe.n_lines)
+    state = sim.rng
+    sim.rng = np.random.default_rng(0)
+    rows = np.broadcast_to(np.arange(n_rows, dtype=np.float64)[:, None], (n_rows, n_rows))
+    for k in np.linspace(0, len(task.path) - 1, N_REFERENCE_FRAMES).astype(int):
+        T = task.path[k].copy()
+        T[:3, 3] += T[:3, 2] * indentation
+        fr = sim.render(sc.T_body_world @ T, ones, force=INITIAL_FORCE)
+        fov = sim.fov
+        g = (fr.labels.astype(np.int64) * 2 + fr.visible)[fov]
+        r, y = rows[fov], fr.bmode[fov].astype(np.float64)
+        for m, w in enumerate((np.ones_like(r), r, r * r, y, r * y)):
+            sums[m] += np.bincount(g, weights=w, minlength=n_lab * 2)
+    sim.rng = state
+    n, sr, srr, sy, sry = sums
+    out = np.zeros((n_lab * 2, 2))
+    den = n * srr - sr * sr
+    line = (n >= 50) & (den > 1e-9 * np.maximum(n, 1) ** 2 * n_rows**2)
+    out[line, 1] = (n * sry - sr * sy)[line] / den[line]
+    out[line, 0] = (sy[line] - out[line, 1] * sr[line]) / n[line]
+    const = ~line & (n > 0)
+    out[const, 0] = sy[const] / n[const]
+    for vis in (0, 1):  # groups never rendered: the class's mean grey
+        idx = np.arange(vis, n_lab * 2, 2)
+        empty = idx[n[idx] == 0]
+        out[empty, 0] = sy[idx].sum() / max(n[idx].sum(), 1.0)
+    return out.reshape(n_lab, 2, 2)
+
+
+def _volume_metrics(env: SweepEnv) -> dict[str, float]:
+    """Reconstruct the episode's frames and their noise-free reference (pixel nearest-neighbour, body frame, the
+    1 mm coverage grid, no hole filling; :func:`rus_gym.envs._sweep3d_kernels.bin_episode`) and compare them with
+    the target's labels (see "Episode End")."""
+    from rus_gym.envs._sweep3d_kernels import bin_episode
+    from rus_gym.pipeline.reconstruct import dice, empty_fraction, intensity_rmse, pnn_volume
+
+    task: SweepTask = env.task
+    assert task.reference is not None and task.fov is not None and task.col_line is not None
+    shape = task.grid_shape
+    acc, racc = np.zeros(shape), np.zeros(shape)
+    cnt, rcnt = np.zeros(shape, np.int32), np.zeros(shape, np.int32)
+    T_all = np.ascontiguousarray(task.scene.T_body_world @ np.stack(env._poses))
+    bin_episode(np.stack(env._frames), np.stack(env._labels), np.stack(env._visible), np.stack(env._coupled),
+                task.col_line, task.fov, task.reference, T_all, task.pixel, np.asarray(task.grid_origin, float),
+                VOXEL, acc, cnt, racc, rcnt)
+    vol = pnn_volume(acc, cnt, fill_passes=0)
+    ref_vol = pnn_volume(racc, rcnt, fill_passes=0)
+    swept = rcnt > 0
+    target = task.target_voxels & swept
+    inside = ref_vol[target]
+    outside = ref_vol[swept & ~task.target_voxels]
+    if inside.size and outside.size:
+        t_in, t_out = float(inside.mean()), float(outside.mean())
+        thr = 0.5 * (t_in + t_out)
+        with np.errstate(invalid="ignore"):
+            pred = (vol >= thr) if t_in >= t_out else (vol <= thr)
+        d = dice(pred & swept, target)
+    else:
+        d = float("nan")
+    return {
+        "final_empty_fraction": empty_fraction(vol, target),
+        "final_dice": d,
+        "final_intensity_rmse": intensity_rmse(vol, ref_vol, target),
+        "n_frames": float(len(env._frames)),
+        "target_voxels_swept": float(target.sum()),
+    }

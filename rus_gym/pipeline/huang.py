@@ -21,6 +21,14 @@ plain functions on images and point clouds — usable on a user's own Kinect-sty
    ``V_p`` — so the image plane stands across the sweep. In the suite's probe frame ``z = V_p``, ``x = V_e``.
    ``(U, V, W)`` of each pose by :func:`rus_gym.geometry.uvw_from_matrix` (the paper's Euler convention).
 
+6. **The Sonix RP frame** (III-A): the L9-4/38 at 40 mm imaging depth gives B-scans of 488 × 356 pixels
+   (:data:`SONIX_FRAME`, columns × rows) with Table I's scale factors ``s_x = 0.0121``, ``s_y = 0.0113`` per
+   pixel. Read as mm these would make the image 5.9 mm × 4.0 mm, impossible for a 38 mm array imaging 40 mm
+   deep; read as cm they give 59 mm × 40.2 mm — the 40 mm depth exactly, and a field wider than the array with
+   dark margins — so :data:`SONIX_SPACING` takes them as cm. The array's centre is taken at the middle column
+   (the paper's centre pixel "(1, 320)" does not fit a 488-column image). :func:`sonix_resample` puts a
+   simulator frame (square pixels, probe frame) on that grid.
+
 Units: metres (the paper's mm at the edges only). Choices where the paper is silent are named in each
 function's docstring.
 """
@@ -40,6 +48,8 @@ from rus_gym.pipeline._checks import points3, positive
 __all__ = [
     "KINECT_CENTRE",
     "KINECT_F",
+    "SONIX_FRAME",
+    "SONIX_SPACING",
     "TABLE_I",
     "HuangCalibration",
     "SweepLine",
@@ -48,6 +58,8 @@ __all__ = [
     "kinect_deproject",
     "kinect_to_robot",
     "skin_mask",
+    "sonix_T_probe_image",
+    "sonix_resample",
     "sweep_line",
     "sweep_poses",
     "tip_in_robot",
@@ -55,6 +67,11 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+SONIX_FRAME = (488, 356)
+"""Columns × rows of the Sonix RP's scan-converted B-scan (III-A)."""
+SONIX_SPACING = (0.0121e-2, 0.0113e-2)
+"""``(s_x, s_y)``, m per pixel along the columns and the rows (Table I, read as cm: module docstring)."""
 
 KINECT_F = 525.0
 """Focal length of the Kinect's infrared camera, px (Eq. 1)."""
@@ -306,3 +323,43 @@ def sweep_poses(path: ArrayLike, cloud: ArrayLike, radius: float = 0.005, up: Ar
         normals[k] = n
         uvw[k] = uvw_from_matrix(R)
     return SweepPoses(T, normals, uvw)
+
+
+def sonix_T_probe_image() -> FloatArray:
+    """Pose of the Sonix frame's image frame in the probe frame (probe x along the array, z the beam): pixel
+    ``(u, v)`` at ``x = (u − (W − 1)/2)·s_x``, ``z = (v + ½)·s_y`` (row 0 at the face), image z = −probe y."""
+    sx, sy = SONIX_SPACING
+    T = np.eye(4)
+    T[:3, :3] = np.stack([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], axis=1)
+    T[:3, 3] = [-0.5 * (SONIX_FRAME[0] - 1) * sx, 0.0, 0.5 * sy]
+    return T
+
+
+def sonix_resample(images: ArrayLike, x_left: float, z_top: float, pixel: float,
+                   valid: ArrayLike | None = None) -> NDArray[np.float32]:
+    """Frames (``N×H×W``, square ``pixel``; column ``c`` at probe ``x = x_left + (c + ½)·pixel``, row ``r`` at
+    ``z = z_top + (r + ½)·pixel`` — :meth:`~rus_gym.ultrasound.probes.ProbeGeometry.image_extent`) resampled
+    bilinearly onto the Sonix grid (``N × 356 × 488``, :func:`sonix_T_probe_image`), float32, NaN where there is
+    no data: outside the source image and next to the source pixels that ``valid`` (``N×H×W`` or ``H×W`` bool)
+    marks False (e.g. outside the field of view or on uncoupled scanlines)."""
+    import cv2
+
+    src = np.asarray(images)
+    if src.ndim != 3:
+        raise ValueError(f"images must be an N×H×W stack, got shape {src.shape}")
+    positive("pixel", pixel, unit="m")
+    w, h = SONIX_FRAME
+    sx, sy = SONIX_SPACING
+    u = (np.arange(w) - 0.5 * (w - 1)) * sx
+    v = (np.arange(h) + 0.5) * sy
+    map_x = np.broadcast_to(((u - x_left) / pixel - 0.5)[None, :], (h, w)).astype(np.float32)
+    map_y = np.broadcast_to(((v - z_top) / pixel - 0.5)[:, None], (h, w)).astype(np.float32)
+    ok = None if valid is None else np.broadcast_to(np.asarray(valid, dtype=bool), src.shape)
+    out = np.empty((src.shape[0], h, w), np.float32)
+    for k in range(src.shape[0]):
+        img = src[k].astype(np.float32)
+        if ok is not None:
+            img = np.where(ok[k], img, np.float32(np.nan))
+        out[k] = cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                           borderValue=float("nan"))
+    return out

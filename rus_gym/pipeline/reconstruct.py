@@ -20,7 +20,11 @@ Two methods, both numba-compiled loops over voxels or pixels, single-threaded:
   between ``P₁`` and ``P₂``; voxels beyond the first or last frame by more than ``max_gap`` are empty.
 * :func:`reconstruct_pnn` — pixel nearest-neighbour (the fast reference method of 3-D US): every pixel is
   binned into the voxel it falls in (mean of the pixels per voxel), then ``fill_passes`` rounds of hole filling
-  give each empty voxel the mean of its filled 26-neighbours.
+  give each empty voxel the mean of its filled 26-neighbours (:func:`pnn_accumulate` bins a long sweep in
+  chunks of frames, :func:`pnn_volume` finishes it).
+
+NaN pixels carry no data in both methods (the env marks the scanlines of uncoupled elements so: a black
+column of a real scanner is "no data", Huang's empty voxels of Fig. 12).
 
 Empty voxels are NaN in the returned volume. Metrics of a reconstruction against ground truth (Huang's Fig. 12
 and the issue's list): :func:`empty_fraction` inside the target, :func:`dice` of the thresholded target and
@@ -47,6 +51,8 @@ __all__ = [
     "dice",
     "empty_fraction",
     "intensity_rmse",
+    "pnn_accumulate",
+    "pnn_volume",
     "reconstruct",
     "reconstruct_bezier",
     "reconstruct_bezier_numpy",
@@ -275,8 +281,9 @@ def _pnn_kernel(images: NDArray[np.float32], T: FloatArray, sx: float, sy: float
                 i = int(np.floor((T[f, 0, 0] * px + T[f, 0, 1] * py + T[f, 0, 3] - origin[0]) / voxel + 0.5))
                 j = int(np.floor((T[f, 1, 0] * px + T[f, 1, 1] * py + T[f, 1, 3] - origin[1]) / voxel + 0.5))
                 k = int(np.floor((T[f, 2, 0] * px + T[f, 2, 1] * py + T[f, 2, 3] - origin[2]) / voxel + 0.5))
-                if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz:
-                    acc[i, j, k] += images[f, v, u]
+                val = images[f, v, u]
+                if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz and not np.isnan(val):
+                    acc[i, j, k] += val
                     cnt[i, j, k] += 1
 
 
@@ -384,21 +391,40 @@ def _bezier_numpy_chunk(frames: TrackedFrames, X: FloatArray, gap: float) -> Flo
     return np.where(np.isnan(vals[:, 1]) | np.isnan(vals[:, 2]) | beyond, np.nan, res)
 
 
-def reconstruct_pnn(frames: TrackedFrames, grid: VoxelGrid, fill_passes: int = 2) -> NDArray[np.float32]:
-    """Pixel nearest-neighbour binning with ``fill_passes`` rounds of 26-neighbour hole filling; NaN is empty."""
+def pnn_accumulate(frames: TrackedFrames, grid: VoxelGrid, acc: FloatArray | None = None,
+                   cnt: NDArray[np.int32] | None = None) -> tuple[FloatArray, NDArray[np.int32]]:
+    """Bin ``frames``' pixels into ``grid`` (sum and count per voxel), adding to ``acc``/``cnt`` when given — a
+    long sweep can be binned in chunks of frames; :func:`pnn_volume` turns the sums into the volume."""
     _check_frames(frames, "pnn")
-    if not (isinstance(fill_passes, int) and fill_passes >= 0):
-        raise ValueError(f"fill_passes={fill_passes!r}; allowed: an integer >= 0")
-    acc = np.zeros(grid.shape, np.float64)
-    cnt = np.zeros(grid.shape, np.int32)
+    if acc is None or cnt is None:
+        acc, cnt = np.zeros(grid.shape, np.float64), np.zeros(grid.shape, np.int32)
+    if acc.shape != grid.shape or cnt.shape != grid.shape:
+        raise ValueError(f"acc {acc.shape} / cnt {cnt.shape}; allowed: the grid's shape {grid.shape}")
     _pnn_kernel(frames.images, frames.T_ref_image, frames.spacing[0], frames.spacing[1], grid.origin, grid.voxel,
                 acc, cnt)
+    return acc, cnt
+
+
+def pnn_volume(acc: FloatArray, cnt: NDArray[np.int32], fill_passes: int = 2) -> NDArray[np.float32]:
+    """The pixel nearest-neighbour volume of :func:`pnn_accumulate`'s sums: the mean per voxel (NaN where no
+    pixel fell), then ``fill_passes`` rounds of 26-neighbour hole filling."""
+    if not (isinstance(fill_passes, int) and fill_passes >= 0):
+        raise ValueError(f"fill_passes={fill_passes!r}; allowed: an integer >= 0")
     with np.errstate(invalid="ignore", divide="ignore"):
         vol = np.where(cnt > 0, acc / np.maximum(cnt, 1), np.nan).astype(np.float32)
     for _ in range(fill_passes):
         if _fill_holes(vol) == 0:
             break
     return vol
+
+
+def reconstruct_pnn(frames: TrackedFrames, grid: VoxelGrid, fill_passes: int = 2) -> NDArray[np.float32]:
+    """Pixel nearest-neighbour binning with ``fill_passes`` rounds of 26-neighbour hole filling; NaN is empty.
+    NaN pixels carry no data (e.g. the scanlines of an uncoupled element)."""
+    if not (isinstance(fill_passes, int) and fill_passes >= 0):
+        raise ValueError(f"fill_passes={fill_passes!r}; allowed: an integer >= 0")
+    acc, cnt = pnn_accumulate(frames, grid)
+    return pnn_volume(acc, cnt, fill_passes)
 
 
 def reconstruct(frames: TrackedFrames, voxel: float, method: str = "bezier", margin: float = 0.0

@@ -2,14 +2,22 @@
 
 Steps (001_42faa4cbf2bf5233.txt, II-A to II-D, with :mod:`rus_gym.pipeline.huang`):
 
-1. one RGB-D capture with the Kinect preset (f ≈ 525 px) from a pose 0.6 m above the middle of the left
-   forearm, looking down, the image x axis along the forearm (elbow → wrist) — Huang's camera looks down at
-   the scanned part from a fixed bracket;
-2. the scan range: skin pixels by the R > G > B rule *and* with forearm tissue under them. Huang's camera sees
-   the phantom or forearm alone; ours also sees the torso, so the range is restricted to the scanned part (a
-   named departure), then cleaned to one region (closing, largest component, no sliver rows: :func:`_clean_range`);
-3. the single-sweep rule with the probe width in pixels at the surface's depth (the forearm is narrower than
-   2w, so the path is the range's midline, along the forearm), shortened by half a probe width at each end;
+1. one RGB-D capture with the Kinect preset (f ≈ 525 px) from a pose 0.6 m above the scanned part, looking
+   down — Huang's camera looks down at it from a fixed bracket. On a subject: above the middle of the left
+   forearm, the image x axis along it (elbow → wrist keypoints). On a bench phantom (no keypoints): above the
+   centre of the phantom's extent on the table (its heightfield cells higher than the camera's
+   ``SKIN_MIN_HEIGHT``), 0.6 m above its top, the image x axis along the phantom's long axis (its body y; the
+   phantoms' convention in :mod:`rus_gym.anatomy.phantoms`);
+2. the scan range: skin pixels by the R > G > B rule *and* with tissue of the scanned window under them.
+   The CIRS phantoms are skin-toned (the camera colours every heightfield point above ``SKIN_MIN_HEIGHT`` with
+   the skin tone, R > G > B; the blue table fails the rule), so the rule runs on them unchanged. Huang's
+   camera sees the phantom or forearm alone; ours also sees a subject's torso, so the range is restricted to
+   the scanned part (a named departure), then cleaned to one region (closing, largest component, no sliver
+   rows: :func:`_clean_range`);
+3. the single-sweep rule with the probe width in pixels at the surface's depth, shortened by half a probe
+   width at each end. A forearm is narrower than 2w, so the path is the range's midline, along the forearm;
+   the phantoms are wider than 2w across (the image y), so the path is the row at αL (α = 0.5, the default:
+   the phantom's middle), along its long axis;
 4. the path pixels and the range are lifted to world points with the depth image; the probe poses come from
    triangle normals (:func:`rus_gym.pipeline.huang.sweep_poses`), positions and beam directions smoothed over
    25 points (about 25 mm; the paper smooths the surface around the path, and depth noise would otherwise
@@ -34,7 +42,7 @@ from rus_gym.world.scene import Scene
 
 __all__ = ["PLAN_VERSION", "cached_sweep", "plan_key", "plan_sweep"]
 
-PLAN_VERSION = "huang-plan-3"
+PLAN_VERSION = "huang-plan-4"
 """Bump with any change of the planning stage that changes its output."""
 CAMERA_HEIGHT = 0.6
 """Camera height above the forearm (m): the Kinect's 0.5 m near range plus a margin."""
@@ -51,15 +59,37 @@ CLOSING_PX = 5
 
 
 def camera_pose(scene: Scene) -> NDArray[np.float64]:
-    """The capture pose (OpenCV axes) above the left forearm."""
+    """The capture pose (OpenCV axes) above the left forearm, or above a phantom (no elbow/wrist keypoints:
+    see the module docstring)."""
     kp = scene.keypoints_world()
-    a, b = kp[ELBOW], kp[WRIST]
     up = scene.T_world_body[:3, 2]
+    if np.all(np.isfinite(kp[[ELBOW, WRIST]])):
+        a, b = kp[ELBOW], kp[WRIST]
+    else:
+        a, b = _phantom_axis(scene)
     x = (b - a) - ((b - a) @ up) * up
     x /= np.linalg.norm(x)
     z = -up
     y = np.cross(z, x)
     return transform(np.stack([x, y, z], axis=1), 0.5 * (a + b) + up * CAMERA_HEIGHT)
+
+
+def _phantom_axis(scene: Scene) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """World points at the two ends of a phantom's extent along its body y, at its top's height, through the
+    centre of its extent in x (the stand-ins of the elbow and wrist for :func:`camera_pose`)."""
+    from rus_gym.world.camera import SKIN_MIN_HEIGHT
+
+    hm = scene.heightmap
+    rows, cols = np.nonzero(hm.z > SKIN_MIN_HEIGHT)
+    if rows.size == 0:
+        raise DegenerateInputError(f"the heightmap has no point above {SKIN_MIN_HEIGHT} m; allowed: a phantom "
+                                   "on the table")
+    x = hm.x0 + hm.dx * np.array([cols.min(), cols.max()])
+    y = hm.y0 + hm.dy * np.array([rows.min(), rows.max()])
+    top = float(hm.z.max())
+    ends_b = np.array([[x.mean(), y[0], top], [x.mean(), y[1], top]])
+    ends_w = ends_b @ scene.T_world_body[:3, :3].T + scene.T_world_body[:3, 3]
+    return ends_w[0], ends_w[1]
 
 
 def _clean_range(mask: NDArray[np.bool_], kernel: int = CLOSING_PX, min_row_share: float = 0.25) -> NDArray[np.bool_]:
@@ -109,8 +139,8 @@ def _equal_arc(T: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
 def plan_sweep(scene: Scene, forearm: LabelVolume, rng: np.random.Generator,
                camera: RGBDCamera | None = None) -> NDArray[np.float64]:
     """Huang's planning stage on ``scene`` (see the module docstring): the probe poses (N×4×4, world) of the
-    sweep. ``forearm``: the forearm's label volume (body frame); the scan range keeps the skin pixels with
-    forearm tissue 3 mm under them."""
+    sweep. ``forearm``: the scanned window's label volume (body frame; the forearm, or a phantom's
+    ``"phantom"`` window); the scan range keeps the skin pixels with its tissue 3 mm under them."""
     cam = camera or RGBDCamera(preset="kinect")
     park_arm(scene)
     T_cam = camera_pose(scene)
@@ -127,7 +157,8 @@ def plan_sweep(scene: Scene, forearm: LabelVolume, rng: np.random.Generator,
     roi[rows[inside], cols[inside]] = True
     mask = _clean_range(skin_mask(rgb, depth) & roi)
     if mask.sum() < 100:
-        raise DegenerateInputError(f"the scan range holds {int(mask.sum())} pixels; allowed: a forearm in view")
+        raise DegenerateInputError(f"the scan range holds {int(mask.sum())} pixels; allowed: a forearm or phantom "
+                                   "in view")
     z_mean = float(depth[mask].mean())
     line = sweep_line(mask, probe_width_px=PROBE_WIDTH * K.fx / z_mean)
     point_of = np.full(depth.shape, -1, np.int64)  # pixel -> index of its point (−1: no depth)
@@ -149,12 +180,35 @@ def plan_sweep(scene: Scene, forearm: LabelVolume, rng: np.random.Generator,
     return _equal_arc(T, SPACING)
 
 
-def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None) -> str:
-    """:func:`rus_gym.envs.plans.plan_key` with :data:`PLAN_VERSION` and this planner's settings."""
+def plan_key(subject_id: int, scene: Scene, camera: RGBDCamera | None = None,
+             window: LabelVolume | None = None) -> str:
+    """:func:`rus_gym.envs.plans.plan_key` with :data:`PLAN_VERSION` and this planner's settings.
+
+    A bench phantom (:data:`rus_gym.anatomy.PHANTOM_IDS`) has no anatomy cache key
+    (:func:`rus_gym.anatomy.imported.subject_key` takes virtual and imported subjects only), so its key hashes
+    what the plan is made of instead: the phantom's name, its heightmap and its scanned ``window``'s labels,
+    with the same scene, camera and settings."""
+    from rus_gym.anatomy import PHANTOM_IDS
     from rus_gym.envs.plans import plan_key as key
 
-    return key(PLAN_VERSION, subject_id, scene, camera or RGBDCamera(preset="kinect"),
-               settings=[CAMERA_HEIGHT, PROBE_WIDTH, SMOOTH, SPACING, CLOSING_PX])
+    cam = camera or RGBDCamera(preset="kinect")
+    settings = [CAMERA_HEIGHT, PROBE_WIDTH, SMOOTH, SPACING, CLOSING_PX]
+    if int(subject_id) not in PHANTOM_IDS.values():
+        return key(PLAN_VERSION, subject_id, scene, cam, settings=settings)
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    h = hashlib.sha256(np.ascontiguousarray(scene.heightmap.z).tobytes())
+    if window is not None:
+        h.update(np.ascontiguousarray(window.labels).tobytes())
+        h.update(np.asarray([*window.origin, *np.ravel(window.spacing)], np.float64).tobytes())
+    name = next(n for n, i in PHANTOM_IDS.items() if i == int(subject_id))
+    payload = {"version": PLAN_VERSION, "subject": f"phantom:{name}:{h.hexdigest()[:24]}",
+               "T_world_body": np.round(scene.T_world_body, 9).tolist(), "robot": scene.robot.name,
+               "camera": {"preset": cam.preset, "skin_tone": cam.skin_tone, "intrinsics": asdict(cam.K),
+                          "noise": asdict(cam.noise)}, "settings": settings}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 
 def cached_sweep(subject_id: int, scene: Scene, forearm: LabelVolume) -> NDArray[np.float64]:
@@ -165,4 +219,4 @@ def cached_sweep(subject_id: int, scene: Scene, forearm: LabelVolume) -> NDArray
     def plan() -> list[NDArray[np.float64]]:
         return [plan_sweep(scene, forearm, np.random.default_rng([subject_seed(subject_id), 15]))]
 
-    return cached_paths("huang", subject_id, plan_key(subject_id, scene), plan)[0]
+    return cached_paths("huang", subject_id, plan_key(subject_id, scene, window=forearm), plan)[0]
