@@ -302,11 +302,17 @@ class MuscleEnv(RusEnv):
         contact_loss_s: float = 0.5,
         task_cache_size: int = 8,
     ):
-        phantom_ids, rest = _split_subjects(subjects)
-        super().__init__(subjects=rest if rest is not None else "test", obs_mode=obs_mode, action_mode=action_mode,
+        super().__init__(subjects=_canonical_subjects(subjects), obs_mode=obs_mode, action_mode=action_mode,
                          render_mode=render_mode, force_abort=force_abort, contact_loss_s=contact_loss_s,
                          task_cache_size=task_cache_size)
-        self.subject_ids = (self.subject_ids if rest is not None else []) + phantom_ids
+        from rus_gym.anatomy import PHANTOM_IDS
+
+        arus = {PHANTOM_IDS[n] for n in _SEG_TASK}
+        for sid in self.subject_ids:
+            if sid < 0 and sid not in arus:
+                name = {v: k for k, v in PHANTOM_IDS.items()}.get(sid, sid)
+                raise ValueError(f"subjects: phantom {name!r} is not an ARUS phantom; allowed: subject ids, splits, "
+                                 f"{sorted(PHANTOM_SUBJECTS)}")
         self.visual_servoing = check_choice("visual_servoing", visual_servoing, VISUAL_SERVOING)
         self.segmentation = check_choice("segmentation", segmentation, SEGMENTATIONS)
         self._positive(scan_speed=scan_speed, transit_speed=transit_speed, f_desired=f_desired)
@@ -333,7 +339,7 @@ class MuscleEnv(RusEnv):
 
         if subject_id < 0:
             name = {v: k for k, v in PHANTOM_IDS.items()}[subject_id]
-            subject = phantom(name)
+            subject = phantom(name)  # (make_subject(id) would give the same, cached)
             window, seg_task = "phantom", _SEG_TASK[name]
         else:
             subject = make_subject(subject_id)
@@ -791,16 +797,11 @@ class MuscleEnv(RusEnv):
         return composite_frame(self._frame.bmode, scene_img, traces, labels)
 
 
-def _split_subjects(subjects: Any) -> tuple[list[int], Any]:
-    """``subjects`` as (phantom ids, the rest for :func:`rus_gym.envs.base.resolve_subjects` or None)."""
-    from rus_gym.anatomy import PHANTOM_IDS
-
+def _canonical_subjects(subjects: Any) -> Any:
+    """``subjects`` with the short phantom names (``"arus_simple"``, ``"arus_realistic"``) replaced by their
+    :data:`rus_gym.anatomy.PHANTOMS` names, which :func:`rus_gym.envs.base.resolve_subjects` knows."""
     if isinstance(subjects, str):
-        if subjects in PHANTOM_SUBJECTS:
-            return [PHANTOM_IDS[PHANTOM_SUBJECTS[subjects]]], None
-        return [], subjects
+        return PHANTOM_SUBJECTS.get(subjects, subjects)
     if isinstance(subjects, Sequence):
-        names = [s for s in subjects if isinstance(s, str) and s in PHANTOM_SUBJECTS]
-        rest = [s for s in subjects if not (isinstance(s, str) and s in PHANTOM_SUBJECTS)]
-        return [PHANTOM_IDS[PHANTOM_SUBJECTS[n]] for n in names], (rest if rest else None)
-    return [], subjects
+        return [PHANTOM_SUBJECTS.get(s, s) if isinstance(s, str) else s for s in subjects]
+    return subjects

@@ -177,6 +177,7 @@ def test_short_episode_reports_the_final_metrics(base_env, tmp_path):
     ({"k_i": float("nan")}, "k_i=nan"),
     ({"w_force": -0.5}, "w_force=-0.5"),
     ({"subjects": "arus_simpel"}, "arus_simpel"),
+    ({"subjects": "cirs_thyroid_074"}, "cirs_thyroid_074"),
 ])
 def test_bad_arguments_name_the_value(kw, match):
     from rus_gym.envs.muscle import MuscleEnv
