@@ -90,3 +90,17 @@ def test_backend_and_workers_are_checked():
     if HAVE_RAY:
         with pytest.raises(ValueError, match="workers=0"):
             evaluate(ENV, ["toy_zero"], backend="ray", workers=0, **ARGS)
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+@pytest.mark.skipif(not HAVE_RAY, reason=NO_RAY)
+def test_ray_backend_equals_local_on_rus_cardiac(ray_local):
+    """The suite's env: the paper's law and the random baseline (its own generator, reseeded per episode)."""
+    args: dict[str, Any] = {"subjects": "test", "n_subjects": 2, "episodes": 2, "seed": 0, "n_resamples": 100,
+                            "progress": False, "n_frames": 2, "max_steps": 15}
+    local = evaluate("RusCardiac-v0", ["isc_admittance", "random"], **args)
+    remote = evaluate("RusCardiac-v0", ["isc_admittance", "random"], backend="ray", workers=2, **args)
+    assert _without_time(remote.results) == _without_time(local.results)
+    returns = [e["metrics"]["return"] for e in local.results["episodes"]["random"]]
+    assert len(set(returns)) == len(returns)  # the random baseline's episodes differ: it is not trivially equal
