@@ -20,7 +20,8 @@ from training import sweep
 
 HAVE_RAY = importlib.util.find_spec("ray") is not None
 NO_RAY = "ray is not installed: pip install -e .[distributed]"
-pytest.importorskip("optuna", reason="optuna is not installed: pip install -e .[distributed]")
+needs_optuna = pytest.mark.skipif(importlib.util.find_spec("optuna") is None,
+                                  reason="optuna is not installed: pip install -e .[distributed]")
 
 # a tiny PPO on Pendulum: 2 updates of 64 steps per trial
 HYPERPARAMS = {"Pendulum-v1": {"policy": "MlpPolicy", "n_steps": 64, "batch_size": 64, "n_epochs": 1,
@@ -43,6 +44,7 @@ def _args(hp: Path, space: Path, out: Path, *extra: str) -> list[str]:
             "--trials", "2", "--timesteps", "128", "--n-envs", "1", "--out", str(out), *extra]
 
 
+@needs_optuna
 def test_space_file_and_trial_hyperparams(files, tmp_path):
     hp, space = files
     s = sweep.load_space(space, "ppo")
@@ -64,6 +66,7 @@ def test_space_file_and_trial_hyperparams(files, tmp_path):
         sweep.load_space(bad, "ppo")
 
 
+@needs_optuna
 def test_local_sweep_interrupted_mid_trial_resumes(files, tmp_path, monkeypatch):
     hp, space = files
     out = tmp_path / "sweep"
@@ -113,6 +116,7 @@ def test_ray_backend_without_ray_names_the_extra(files, tmp_path, monkeypatch):
         sweep.main(_args(hp, space, tmp_path / "s", "--backend", "ray"))
 
 
+@needs_optuna
 @pytest.mark.ray
 @pytest.mark.skipif(not HAVE_RAY, reason=NO_RAY)
 def test_ray_tune_sweep_finishes_and_resumes(files, tmp_path):
