@@ -426,14 +426,17 @@ class SweepEnv(RusEnv):
     def _observe(self) -> Any:
         return self._compose_observation(self._frame.bmode, lambda: FEATURES.vector(self))
 
-    def tracked_frames(self, frame: str = "observation", reference: str = "world") -> Any:
+    def tracked_frames(self, frame: str = "observation", reference: str = "world", spacing: float | None = None,
+                       mask_uncoupled: bool = True) -> Any:
         """The episode's B-scans with the poses of their image planes, for
         :func:`rus_gym.pipeline.reconstruct.reconstruct` (Huang IV).
 
         ``frame``: ``"observation"`` (the simulator's ``image_size``² frames, uint8 grey as float) or ``"sonix"``
         (the paper's 488 × 356 frame, :func:`rus_gym.pipeline.huang.sonix_resample`, NaN off the field of view
-        and on uncoupled scanlines). ``reference``: ``"world"`` or ``"body"`` (the subject's frame, that of its
-        labels)."""
+        and, with ``mask_uncoupled``, on uncoupled scanlines). ``reference``: ``"world"`` or ``"body"`` (the
+        subject's frame, that of its labels). ``spacing`` (m): keep the first frame and then each one whose
+        image origin has travelled past the next multiple of ``spacing`` along the sweep (the paper's
+        point-by-point frames) instead of every control step's."""
         from rus_gym.errors import check_choice
         from rus_gym.pipeline.huang import SONIX_SPACING, sonix_resample, sonix_T_probe_image
         from rus_gym.pipeline.reconstruct import TrackedFrames
@@ -444,15 +447,23 @@ class SweepEnv(RusEnv):
             raise RuntimeError("tracked_frames() called before reset()")
         task: SweepTask = self.task
         T = np.stack(self._poses)
+        idx = np.arange(len(T))
+        if spacing is not None:
+            self._positive(spacing=spacing)
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1))])
+            idx = np.unique(np.minimum(np.searchsorted(s, np.arange(0.0, s[-1] + 1e-12, spacing)), len(s) - 1))
+            T = T[idx]
         if reference == "body":
             T = task.scene.T_body_world @ T
         px = task.pixel
+        images = np.stack([self._frames[i] for i in idx])
         if frame == "observation":
-            return TrackedFrames(np.stack(self._frames), T, (px, px))
+            return TrackedFrames(images.astype(np.float32), T, (px, px))
         x0, z0, _ = task.sim.probe.image_extent()
         T_sonix = T @ np.linalg.inv(task.T_probe_image) @ sonix_T_probe_image()
-        images = sonix_resample(np.stack(self._frames), x0, z0, px, self._data_mask())
-        return TrackedFrames(images, T_sonix, SONIX_SPACING)
+        assert task.fov is not None
+        valid = self._data_mask()[idx] if mask_uncoupled else task.fov
+        return TrackedFrames(sonix_resample(images, x0, z0, px, valid), T_sonix, SONIX_SPACING)
 
     def _data_mask(self, start: int = 0, stop: int | None = None) -> NDArray[np.bool_]:
         """``N×H×W``: pixels of frames ``start:stop`` with data (in the field of view, on coupled scanlines)."""
