@@ -81,14 +81,13 @@ def _paper_spacing(name: str) -> tuple[float, float]:
 
 def _episode(name: str, policy: str, subject: int, seed: int, speed: float) -> dict[str, Any]:
     """One sweep of ``name`` with ``policy``: its env (kept open), tracked frames and step statistics."""
-    import gymnasium as gym
-
     import rus_gym  # noqa: F401
-    from policies.baselines import make_baseline
+    from policies.baselines import make_baseline, make_baseline_env
 
     phantom = OBJECTS[name]
-    env = gym.make("RusSweep3D-v0", subjects=phantom if phantom else [subject], obs_mode="features",
-                   scan_speed=speed)
+    # the baseline's own env kwargs (Baseline.env_kwargs), if it declares any, over these
+    env = make_baseline_env("RusSweep3D-v0", policy, subjects=phantom if phantom else [subject],
+                            obs_mode="features", scan_speed=speed)
     obs, _ = env.reset(seed=seed)
     law = make_baseline(policy, env)
     coupling: list[float] = []
