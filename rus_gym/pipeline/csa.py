@@ -37,16 +37,15 @@ Choices where the paper is silent (all arguments of :func:`csa`):
 Speed: no IK per (base pose × skin point). A :class:`CapabilityMap` of the arm is built once in the arm's
 base frame and cached on disk: because the UR's first joint turns the whole arm about the base z axis
 (±2π), reachability depends only on the probe position in cylindrical coordinates ``(r, z)`` and on the
-beam direction seen from the position's azimuth; the map is a 4-D table ``(r, z, cos(dir elevation),
-dir azimuth)`` filled by forward kinematics (vectorised numpy, the pinocchio model's joint placements) of a
-scrambled Sobol sample of the remaining joints (shoulder lift, elbow, wrist 1, wrist 2), storing per cell the
-largest manipulability reached; then the cells on the reachable set's boundary and their empty neighbours are
-decided by IK at the cell centre (batched damped least squares in numba, seeded from the cell's or a
-neighbour's sample, 1 mm / 0.01 rad), repeated while the set grows — so a cell is reachable iff its centre is.
-Each base pose then transforms the ROI windows into the arm frame and looks them up (vectorised).
-:func:`ik_agreement` checks the map against per-pose DLS IK (:func:`rus_gym.world.ik_dls`, pinocchio): 99 % equal
-verdicts on 400 random (valid base pose × ROI window) pairs of the liver with the default map
-(8.4 M samples, 15 mm, 24 × 48 direction bins; built once in ≈ 45 s of CPU and cached).
+beam direction seen from the position's azimuth; the map is a 4-D table, ``(r, z)`` × the beam direction in an
+equal-area projection centred on the downward beam (:class:`CapabilityMap`), filled by forward kinematics
+(numba, the pinocchio model's joint placements) of a scrambled Sobol sample of the remaining joints
+(shoulder lift, elbow, wrist 1, wrist 2), storing per cell the largest manipulability reached; then the
+cells on the reachable set's boundary and their empty neighbours are decided by IK at the cell centre
+(batched damped least squares in numba, seeded from the cell's or a neighbour's sample, 1 mm / 0.01 rad),
+repeated while the set grows — so a cell is reachable iff its centre is. Each base pose then transforms the
+ROI windows into the arm frame and looks them up (vectorised). :func:`ik_agreement` checks the map against
+per-pose DLS IK (:func:`rus_gym.world.ik_dls`, pinocchio) — figures in the bench ``pipeline.moruss.csa_s``.
 """
 
 from __future__ import annotations
@@ -95,7 +94,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-CAPABILITY_VERSION: Final = "capmap-1"
+CAPABILITY_VERSION: Final = "capmap-2"
 """Version key of the cached capability maps; bump it when the map's construction changes."""
 LUT_FORMAT: Final = "rus_gym.moruss.lut"
 LUT_VERSION: Final = 1
@@ -263,12 +262,15 @@ def _fk(chain: _Chain, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArra
 @dataclass(frozen=True)
 class CapabilityMap:
     """Reachability and manipulability of the probe pose (position × beam direction, free roll) in the arm's
-    base frame, on a 4-D table ``w[r, z, u, ψ]`` (see the module docstring); ``w < 0`` marks unreachable cells.
+    base frame, on a 4-D table ``w[r, z, X, Y]`` (see the module docstring); ``w < 0`` marks unreachable cells.
 
-    ``r`` bins start at 0 with step ``position_step``; ``z`` bins at ``z0``; ``u`` = cosine of the beam's
-    elevation (its z component) in ``n_u`` equal-area bands over [−1, 1]; ``ψ`` = the beam's azimuth relative
-    to the position's azimuth in ``n_psi`` bins over [−π, π). ``T_platform_arm`` is the arm base in the
-    mobile platform's frame (the frame the base joints x, y, yaw move).
+    ``r`` bins start at 0 with step ``position_step``; ``z`` bins at ``z0``; ``(X, Y)`` is the beam direction
+    ``a`` — seen in the frame turned to the position's azimuth — in Lambert's azimuthal equal-area projection
+    centred on the downward beam, ``(X, Y) = √(2 / (1 − a_z)) (a_x, a_y)`` (the disk of radius 2 holds the
+    whole sphere), on ``n_dir × n_dir`` square bins over [−2, 2]²: cells of equal solid angle that are regular
+    around the vertical beam, where most probe poses on a supine body point (equal-``cos`` bands there
+    make one cap of ≈ 20°). ``T_platform_arm`` is the arm base in the mobile platform's frame (the frame the
+    base joints x, y, yaw move).
     """
 
     robot: str
@@ -295,20 +297,20 @@ class CapabilityMap:
         """Flat table index of each (point, direction) pair (…×3 each, arm frame) and whether it is in range."""
         p = np.asarray(points, dtype=np.float64)
         a = np.asarray(directions, dtype=np.float64)
-        nr, nz, nu, npsi = self.shape
+        nr, nz, nd, _ = self.shape
         r = np.hypot(p[..., 0], p[..., 1])
         phi = np.arctan2(p[..., 1], p[..., 0])
         c, s = np.cos(phi), np.sin(phi)
         ax = c * a[..., 0] + s * a[..., 1]
         ay = -s * a[..., 0] + c * a[..., 1]
-        norm = np.sqrt(ax * ax + ay * ay + a[..., 2] ** 2)
-        u = a[..., 2] / np.maximum(norm, 1e-12)
+        norm = np.maximum(np.sqrt(ax * ax + ay * ay + a[..., 2] ** 2), 1e-12)
+        k = np.sqrt(2.0 / np.maximum(1.0 - a[..., 2] / norm, 1e-12)) / norm
+        ix = np.clip(np.floor((k * ax + 2.0) * nd / 4.0).astype(np.intp), 0, nd - 1)
+        iy = np.clip(np.floor((k * ay + 2.0) * nd / 4.0).astype(np.intp), 0, nd - 1)
         ir = np.floor(r / self.position_step).astype(np.intp)
         iz = np.floor((p[..., 2] - self.z0) / self.position_step).astype(np.intp)
-        iu = np.clip(np.floor((u + 1.0) * 0.5 * nu).astype(np.intp), 0, nu - 1)
-        ipsi = np.floor((np.arctan2(ay, ax) + np.pi) / (2 * np.pi) * npsi).astype(np.intp) % npsi
         ok = (ir < nr) & (iz >= 0) & (iz < nz)
-        idx = ((np.clip(ir, 0, nr - 1) * nz + np.clip(iz, 0, nz - 1)) * nu + iu) * npsi + ipsi
+        idx = ((np.clip(ir, 0, nr - 1) * nz + np.clip(iz, 0, nz - 1)) * nd + ix) * nd + iy
         return idx, ok
 
     def lookup(self, points: ArrayLike, directions: ArrayLike) -> tuple[BoolArray, NDArray[np.float32]]:
@@ -346,8 +348,7 @@ def capability_map(
     probe: str = "convex",
     n_samples: int = 1 << 23,
     position_step: float = 0.015,
-    n_u: int = 24,
-    n_psi: int = 48,
+    n_dir: int = 40,
     cache: bool | str | Path | None = True,
     seed: int = 0,
     refine_passes: int = 4,
@@ -357,15 +358,15 @@ def capability_map(
 
     ``n_samples`` scrambled-Sobol configurations of shoulder lift, elbow, wrist 1 and wrist 2 within their
     joint limits (first joint at 0, wrist 3 irrelevant: it turns about the beam); ``position_step`` (m) is the
-    (r, z) cell size; ``n_u × n_psi`` direction bins (the defaults give ≈ 6° cells). ``cache``: ``True``
+    (r, z) cell size; ``n_dir × n_dir`` direction bins (:class:`CapabilityMap`; 40 gives 5.7° cells at the
+    vertical beam). ``cache``: ``True``
     (default directory), a directory, or ``False``/``None`` (no disk cache).
     """
     check_choice("robot", robot, _CAP_ROBOTS)
     check_range("n_samples", n_samples, 1024, 1 << 28)
     check_range("position_step", position_step, 0.002, 0.1, "m")
-    check_range("n_u", n_u, 2, 256)
-    check_range("n_psi", n_psi, 2, 512)
-    key = (f"{robot}-{probe}-{CAPABILITY_VERSION}-n{int(n_samples)}-s{position_step:.4f}-u{n_u}-p{n_psi}"
+    check_range("n_dir", n_dir, 2, 256)
+    key = (f"{robot}-{probe}-{CAPABILITY_VERSION}-n{int(n_samples)}-s{position_step:.4f}-d{n_dir}"
            f"-r{seed}-f{refine_passes}")
     path: Path | None = None
     if cache:
@@ -384,8 +385,8 @@ def capability_map(
     z0 = z_j1 - reach
     nr = math.ceil(reach / position_step) + 1
     nz = math.ceil(2 * reach / position_step) + 1
-    w = np.full(nr * nz * n_u * n_psi, -1.0, dtype=np.float32)
-    table = CapabilityMap(robot, probe, float(position_step), z0, w.reshape(nr, nz, n_u, n_psi),
+    w = np.full(nr * nz * n_dir * n_dir, -1.0, dtype=np.float32)
+    table = CapabilityMap(robot, probe, float(position_step), z0, w.reshape(nr, nz, n_dir, n_dir),
                           int(n_samples), chain.T_platform_arm)
     from scipy.stats import qmc
 
@@ -419,13 +420,16 @@ def capability_map(
     # 2. cell-centre verdicts by IK (numba DLS, 1 mm / 0.01 rad) on the reachable set's boundary: boundary
     #    cells from their own sample's configuration, empty neighbours from a reachable neighbour's, repeated
     #    while the set grows — so a cell is reachable iff its centre is (not: iff some sample fell in it)
-    shape4 = (nr, nz, n_u, n_psi)
+    shape4 = (nr, nz, n_dir, n_dir)
     checked = np.zeros(w.size, dtype=bool)
+    # direction cells whose centre lies outside the projection's disk hold no direction
+    xc = -2.0 + (np.arange(n_dir) + 0.5) * 4.0 / n_dir
+    in_disk = np.broadcast_to((xc[:, None] ** 2 + xc[None, :] ** 2 <= 4.0)[None, None], shape4).reshape(-1)
     for _ in range(refine_passes):
         filled = (w >= 0).reshape(shape4)
         grow = _dilate4(filled)
         boundary = (filled & _dilate4(~filled)).reshape(-1) & ~checked
-        frontier = (grow & ~filled).reshape(-1) & ~checked
+        frontier = (grow & ~filled).reshape(-1) & ~checked & in_disk
         if not boundary.any() and not frontier.any():
             break
         # frontier cells take the configuration of their best reachable neighbour
@@ -437,12 +441,8 @@ def capability_map(
             for step in (-1, 1):
                 nsub = list(sub)
                 nsub[axis] = sub[axis] + step
-                if axis == 3:
-                    nsub[axis] = nsub[axis] % shape4[3]
-                    okn = np.ones(len(fidx), dtype=bool)
-                else:
-                    okn = (nsub[axis] >= 0) & (nsub[axis] < shape4[axis])
-                    nsub[axis] = np.clip(nsub[axis], 0, shape4[axis] - 1)
+                okn = (nsub[axis] >= 0) & (nsub[axis] < shape4[axis])
+                nsub[axis] = np.clip(nsub[axis], 0, shape4[axis] - 1)
                 nflat = np.ravel_multi_index(tuple(nsub), shape4)
                 wn = np.where(okn, w[nflat], -1.0)
                 upd = wn > nb_w
@@ -465,27 +465,27 @@ def capability_map(
 
 def _cell_centres(table: CapabilityMap, flat: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
     """Probe position (at azimuth 0) and beam direction of the centres of cells ``flat`` (C, 3) each."""
-    nr, nz, nu, npsi = table.shape
-    ir, iz, iu, ipsi = np.unravel_index(flat, table.shape)
+    _, _, nd, _ = table.shape
+    ir, iz, ix, iy = np.unravel_index(flat, table.shape)
     r = (ir + 0.5) * table.position_step
     z = table.z0 + (iz + 0.5) * table.position_step
-    u = -1.0 + (iu + 0.5) * 2.0 / nu
-    psi = -np.pi + (ipsi + 0.5) * 2 * np.pi / npsi
-    s = np.sqrt(1.0 - u**2)
+    X = -2.0 + (ix + 0.5) * 4.0 / nd
+    Y = -2.0 + (iy + 0.5) * 4.0 / nd
+    rho2 = np.minimum(X * X + Y * Y, 4.0)
+    f = np.sqrt(1.0 - rho2 / 4.0)
     return (np.stack([r, np.zeros(len(r)), z], axis=1),
-            np.stack([s * np.cos(psi), s * np.sin(psi), u], axis=1))
+            np.stack([X * f, Y * f, rho2 / 2.0 - 1.0], axis=1))
 
 
 def _dilate4(mask: BoolArray) -> BoolArray:
-    """Dilation of a 4-D mask by its 8 face neighbours, periodic in the last axis."""
+    """Dilation of a 4-D mask by its 8 face neighbours."""
     out = mask.copy()
-    for axis in range(3):
+    for axis in range(4):
         sl_a = [slice(None)] * 4
         sl_b = [slice(None)] * 4
         sl_a[axis], sl_b[axis] = slice(1, None), slice(None, -1)
         out[tuple(sl_a)] |= mask[tuple(sl_b)]
         out[tuple(sl_b)] |= mask[tuple(sl_a)]
-    out |= np.roll(mask, 1, axis=3) | np.roll(mask, -1, axis=3)
     return out
 
 

@@ -166,7 +166,9 @@ def test_capability_map_verdicts(coarse_map, tmp_path):
     assert reach.tolist() == [True, False, False] and w[0] > 0 and w[1] == 0
     # the verdict does not depend on the azimuth (the first joint's symmetry)
     pts = np.array([[0.3 * np.cos(a), 0.3 * np.sin(a), -0.1] for a in np.linspace(0, 2 * np.pi, 7)])
-    dirs = np.array([[0.5 * np.cos(a), 0.5 * np.sin(a), -0.8] for a in np.linspace(0, 2 * np.pi, 7)])
+    # (the same local direction (0.5, 0.13, −0.8) turned with the position; away from the bin edges)
+    dirs = np.array([[0.5 * np.cos(a) - 0.13 * np.sin(a), 0.5 * np.sin(a) + 0.13 * np.cos(a), -0.8]
+                     for a in np.linspace(0, 2 * np.pi, 7)])
     r2, w2 = m.lookup(pts, dirs)
     assert r2.all() and np.allclose(w2, w2[0], rtol=0.2)
     res = C.ik_agreement(m, np.array([[0.3, 0.1, -0.1], [1.2, 0.0, 0.0]]), np.tile(down, (2, 1)), n_seeds=3)
