@@ -4,11 +4,11 @@ the skin and a boustrophedon path of probe poses over it, orthogonal to the skin
 Steps, on plain arrays (any frame; metres):
 
 1. **Visible region** (Fig. 2b, cross-section A-A): the skin points from which the target is visible with
-   ultrasound "considering the imaging depth Δ_depth" — a skin point belongs to it when its US window, the
-   segment from the point ``Δ_depth`` along the inward normal, passes within ``hit_radius`` of a target
-   point (:func:`visible_region`). The window is the beam axis under an orthogonal probe, the paper's
-   assumption (II-B-2); ``hit_radius`` (default 6 mm, twice the atlas's 3 mm point spacing) closes the gaps
-   between the target's points.
+   ultrasound "considering the imaging depth Δ_depth" under an orthogonal probe (the paper's assumption,
+   II-B-2; :func:`visible_region`): by default a skin point belongs to it when its beam axis, the segment
+   ``Δ_depth`` along the inward normal, passes within ``hit_radius`` (6 mm, twice the atlas's 3 mm point
+   spacing) of a target point; with ``half_angle`` the window is a convex probe's sector swept about the beam
+   (the CSA's window), and a target point inside it suffices.
 2. **ROI** (Fig. 2b): a bounding box aligned with the scan direction ``d_scan`` (in the plane normal to
    ``up``, i.e. the couch plane) fitted to the visible region; the ROI is every skin point inside it
    (:func:`target_roi`) on one connected piece of skin — the piece holding most of the visible region, the box
@@ -16,9 +16,12 @@ Steps, on plain arrays (any frame; metres):
    over it would dive into the gap between them).
 3. **Boustrophedon path** (Fig. 2c): the ROI is cut into ``N = ⌈extent / Δ_scan⌉`` parallel slices of
    thickness ``Δ_scan`` across ``d_scan``, centred on the ROI; the skin points within ``±Δ_slice`` of each
-   slice's midplane are fitted with a cubic B-spline (scipy ``make_lsq_spline``, clamped uniform knots about
-   every 20 mm along ``d_scan``: the slice is a graph over that coordinate) — positions and normals alike —
-   and sampled at equal arc length. Every second line runs backwards (boustrophedon order).
+   slice's midplane are fitted with a cubic B-spline (scipy ``make_lsq_spline``, clamped, one knot per ~20 mm
+   along ``d_scan``: the slice is a graph over that coordinate) — positions and normals alike —
+   and sampled at equal arc length. Every second line runs backwards (boustrophedon order). A slice that
+   breaks along d_scan (a gap of more than 12 mm between its points: an arm beside the trunk) keeps the
+   stretch holding most of the visible region. The interior knots
+   sit at the slice points' quantiles (a span without points would make the fit singular).
 
 Choices where the paper is silent, written down:
 
@@ -32,9 +35,9 @@ Choices where the paper is silent, written down:
   region and the ROI: an arm-mounted probe reaches the body from above, and the steep walls of the gaps
   between the arms and the trunk would otherwise turn the probe sideways (the paper's CT surfaces have arms
   too; its figures show paths on the anterior surface only).
-* Between two lines the probe lifts ``lift`` (20 mm) along the couch normal, traverses (3 cm inside the
-  outline, clearing the ROI's skin under the way by ``lift``) to ``lift`` before the next line's start and
-  approaches it along the beam (``ScanPath.line == −1`` on these transition poses): the paper calls the
+* Between two lines the probe lifts ``lift`` (20 mm) straight up (along the couch normal), moves over — 3 cm
+  inside the skin's outline, clearing the ROI's skin under the way by ``lift`` — and comes straight down onto
+  the next line's start (``ScanPath.line == −1`` on these transition poses): the paper calls the
   boustrophedon one continuous trajectory but does not say how it turns; a lift keeps the turn off the skin and lets the
   probe's orientation change without dragging. Consumers should not treat lost contact there as a failure.
 """
@@ -99,7 +102,13 @@ def _normals(points: FloatArray, normals: ArrayLike | None, up: FloatArray) -> F
     if normals is None:
         from rus_gym.pipeline.poses import surface_normals
 
-        return surface_normals(points, points, points.mean(axis=0) + 10.0 * up, k=min(30, len(points)))
+        n = surface_normals(points, points, points.mean(axis=0) + 10.0 * up, k=min(30, len(points)))
+        # outward: away from a point 15 cm below the cloud's centre (inside or under the body), so that a flank's
+        # nearly horizontal normals point away from the body rather than to an arbitrary side
+        inner = points.mean(axis=0) - 0.15 * up
+        flip = np.einsum("ij,ij->i", n, points - inner) < 0
+        n[flip] *= -1.0
+        return n
     n = np.asarray(normals, dtype=np.float64)
     if n.shape != points.shape or not np.all(np.isfinite(n)):
         raise ValueError(f"skin_normals must be finite and of the skin points' shape {points.shape}, got {n.shape}")
@@ -110,10 +119,17 @@ def _normals(points: FloatArray, normals: ArrayLike | None, up: FloatArray) -> F
 
 
 def visible_region(skin_points: ArrayLike, skin_normals: ArrayLike, target_points: ArrayLike, depth: float,
-                   hit_radius: float = 0.006, step: float | None = None) -> NDArray[np.bool_]:
-    """Mask of the skin points whose US window (the segment ``depth`` along the inward normal, sampled every
-    ``step``, default ``hit_radius``) passes within ``hit_radius`` of a target point. ``skin_normals`` point out
-    of the body."""
+                   hit_radius: float = 0.006, step: float | None = None, half_angle: float = 0.0,
+                   face_radius: float = 0.0) -> NDArray[np.bool_]:
+    """Mask of the skin points from which the target is visible. ``skin_normals`` point out of the body.
+
+    ``half_angle = 0`` (default): the US window is the beam axis, the segment ``depth`` along the inward normal
+    (sampled every ``step``, default ``hit_radius``); a skin point sees the target when the segment passes
+    within ``hit_radius`` of a target point. ``half_angle > 0``: the window of an orthogonal convex probe swept
+    about its beam — the spherical sector shell with apex at the face's centre of curvature ``s +
+    face_radius · n``, axis ``−n``, that half-angle, ranges ``[face_radius, face_radius + depth]`` from the apex
+    (the CSA's window, :mod:`rus_gym.pipeline.csa`); a skin point sees the target when a target point lies in
+    it."""
     p = points3(skin_points, "skin_points", 1)
     n = np.asarray(skin_normals, dtype=np.float64)
     if n.shape != p.shape:
@@ -121,17 +137,30 @@ def visible_region(skin_points: ArrayLike, skin_normals: ArrayLike, target_point
     t = points3(target_points, "target_points", 1)
     d = positive("depth", depth)
     r = positive("hit_radius", hit_radius)
-    h = r if step is None else positive("step", step)
-    ts = np.arange(0.0, d + 1e-12, h)
-    tree = cKDTree(t)
-    # coarse cull: windows whose whole segment stays farther than depth + r from the target's bounding sphere
+    if not (0.0 <= half_angle < np.pi / 2):
+        raise ValueError(f"half_angle={half_angle!r} is not allowed; allowed: an angle in [0, π/2) rad")
+    R = positive("face_radius", face_radius, allow_zero=True)
     c = t.mean(axis=0)
     rad = float(np.max(np.linalg.norm(t - c, axis=1)))
-    near = np.linalg.norm(p - c, axis=1) <= rad + d + r
+    near = np.linalg.norm(p - c, axis=1) <= rad + d + r + R
     hit = np.zeros(len(p), bool)
     idx = np.flatnonzero(near)
     if idx.size == 0:
         return hit
+    if half_angle > 0:
+        cos_h = float(np.cos(half_angle))
+        chunk = max(1, int(2e6 // len(t)))
+        for k in range(0, idx.size, chunk):
+            ii = idx[k:k + chunk]
+            apex = p[ii] + R * n[ii]
+            v = t[None, :, :] - apex[:, None, :]
+            dist = np.linalg.norm(v, axis=2)
+            cos_a = -np.einsum("mkd,md->mk", v, n[ii]) / np.maximum(dist, 1e-12)
+            hit[ii] = ((dist >= R) & (dist <= R + d) & (cos_a >= cos_h)).any(axis=1)
+        return hit
+    h = r if step is None else positive("step", step)
+    ts = np.arange(0.0, d + 1e-12, h)
+    tree = cKDTree(t)
     samples = p[idx, None, :] - ts[None, :, None] * n[idx, None, :]
     dist, _ = tree.query(samples.reshape(-1, 3), k=1, distance_upper_bound=r)
     hit[idx] = np.isfinite(dist).reshape(len(idx), len(ts)).any(axis=1)
@@ -174,35 +203,40 @@ class Roi:
                 np.array([self.hi[0], self.hi[1], float(h.max())]))
 
 
-def _main_piece(p: FloatArray, inside: NDArray[np.bool_], vis: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    """Mask of the connected piece (neighbours closer than 2.5 median point spacings) of ``p[inside]`` that holds
+def _main_piece(p: FloatArray, inside: NDArray[np.bool_], vis: NDArray[np.bool_], cell: float = 0.005
+                ) -> NDArray[np.bool_]:
+    """Mask of the connected piece of ``p[inside]`` (points in 26-connected occupied ``cell`` voxels) that holds
     the most visible points."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from scipy import ndimage
 
     idx = np.flatnonzero(inside)
     if idx.size < 3:
         return inside.copy()
-    q = p[idx]
-    tree = cKDTree(q)
-    d, _ = tree.query(q, k=2)
-    pairs = tree.query_pairs(2.5 * float(np.median(d[:, 1])), output_type="ndarray")
-    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(q), len(q)))
-    _, lab = connected_components(g, directed=False)
-    best = int(np.argmax(np.bincount(lab, weights=vis[idx].astype(np.float64))))
+    ijk = np.floor((p[idx] - p[idx].min(axis=0)) / cell).astype(np.int64)
+    shape = tuple(int(v) + 1 for v in ijk.max(axis=0))
+    if int(np.prod(shape)) > 50_000_000:
+        raise DegenerateInputError(f"the ROI box spans {shape} voxels of {cell * 1e3:.0f} mm; allowed: a box "
+                                   "under 50 M voxels (a body-sized ROI)")
+    occ = np.zeros(shape, bool)
+    occ[tuple(ijk.T)] = True
+    lab, _ = ndimage.label(occ, structure=np.ones((3, 3, 3), bool))
+    pl = lab[tuple(ijk.T)]
+    best = int(np.argmax(np.bincount(pl, weights=vis[idx].astype(np.float64))))
     out = np.zeros(len(p), bool)
-    out[idx[lab == best]] = True
+    out[idx[pl == best]] = True
     return out
 
 
 def target_roi(skin_points: ArrayLike, target_points: ArrayLike, depth: float, *,
                skin_normals: ArrayLike | None = None, d_scan: ArrayLike = (1.0, 0.0, 0.0),
                up: ArrayLike = (0.0, 0.0, 1.0), hit_radius: float = 0.006,
-               max_normal_angle: float = np.deg2rad(MAX_NORMAL_ANGLE_DEG)) -> Roi:
+               max_normal_angle: float = np.deg2rad(MAX_NORMAL_ANGLE_DEG), half_angle: float = 0.0,
+               face_radius: float = 0.0) -> Roi:
     """Steps 1-2 of the module docstring. ``skin_points`` (N×3) and their outward ``skin_normals`` (PCA normals
     if ``None``), the (estimated) target's points, the imaging depth Δ_depth; ``d_scan`` the scan direction
     (default the body's transversal x: the paper's transversal paths), ``up`` the couch normal. Skin points
-    whose normal is more than ``max_normal_angle`` (rad) from ``up`` are left out (see the module docstring)."""
+    whose normal is more than ``max_normal_angle`` (rad) from ``up`` are left out (see the module docstring);
+    ``half_angle`` and ``face_radius`` choose the window of :func:`visible_region`."""
     p = points3(skin_points, "skin_points", 3)
     u = _unit(up, "up")
     ds = _unit(d_scan, "d_scan")
@@ -220,7 +254,7 @@ def target_roi(skin_points: ArrayLike, target_points: ArrayLike, depth: float, *
         raise DegenerateInputError(f"{int(facing.sum())} skin points face up within "
                                    f"{np.degrees(max_normal_angle):.0f}°; allowed: a body surface seen from above")
     p, n = p[facing], n[facing]
-    vis = visible_region(p, n, target_points, depth, hit_radius)
+    vis = visible_region(p, n, target_points, depth, hit_radius, half_angle=half_angle, face_radius=face_radius)
     if not vis.any():
         raise DegenerateInputError(
             f"no skin point sees the target within depth={depth * 1e3:.0f} mm (of {len(p)} skin points); "
@@ -280,13 +314,24 @@ def _fit_line(points: FloatArray, normals: FloatArray, ds: FloatArray, min_point
     k = 3
     span = su[-1] - su[0]
     n_inner = int(max(0, min(np.floor(span / KNOT_SPACING) - 1, len(su) - k - 1)))
-    inner = np.linspace(su[0], su[-1], n_inner + 2)[1:-1]
+    # interior knots at the sites' quantiles: every knot span holds data (Schoenberg-Whitney), also where the
+    # slice has a gap
+    inner = np.quantile(su, np.linspace(0.0, 1.0, n_inner + 2)[1:-1]) if n_inner else np.zeros(0)
+    inner = inner[(inner > su[0]) & (inner < su[-1])]
+    inner = inner[np.concatenate([[True], np.diff(inner) > 1e-6])] if inner.size else inner
     t = np.concatenate([[su[0]] * (k + 1), inner, [su[-1]] * (k + 1)])
     Y = np.concatenate([Pu, Nu], axis=1)
     spl = make_lsq_spline(su, Y, t, k=k)
     grid = np.linspace(su[0], su[-1], max(int(np.ceil(span / 0.001)) + 1, 2))
     out = spl(grid)
-    nrm = out[:, 3:] / np.linalg.norm(out[:, 3:], axis=1, keepdims=True)
+    if not np.all(np.isfinite(out)):
+        raise DegenerateInputError("a slice's B-spline fit is singular; allowed: slices with points spread along "
+                                   "d_scan")
+    ln = np.linalg.norm(out[:, 3:], axis=1, keepdims=True)
+    if np.any(ln < 1e-3):
+        raise DegenerateInputError("a slice's normals cancel out (inconsistently oriented skin normals); allowed: "
+                                   "outward normals")
+    nrm = out[:, 3:] / ln
     return out[:, :3], nrm
 
 
@@ -318,29 +363,28 @@ def _frames(P: FloatArray, N: FloatArray, da: FloatArray) -> FloatArray:
 def lift_transition(A: FloatArray, B: FloatArray, lift: float = LIFT, spacing: float = 0.001,
                     obstacles: ArrayLike | None = None, up: ArrayLike = (0.0, 0.0, 1.0),
                     corridor: float = 0.03, inset: float = 0.03) -> FloatArray:
-    """Lift from pose ``A`` by ``lift`` along ``up``, traverse to ``lift`` before ``B`` along its beam, approach
-    ``B`` along its beam (end poses excluded). With ``obstacles`` (skin points, K×3) the traverse also clears,
-    by ``lift`` along ``up``, the highest of them within ``corridor`` of the straight line from A to B (a chord
-    across a convex body would cut through it), and runs ``inset`` further inside, towards the obstacles'
-    centre. Lifting along ``up`` rather than the skin normal keeps a probe on a flank over the body, not over
-    the gap beside it."""
+    """From pose ``A`` to pose ``B`` off the skin (end poses excluded): straight up by ``lift`` along ``up``, over
+    to above ``B`` and straight down onto it, the orientation turning on the way over. With ``obstacles`` (skin
+    points, K×3) the way over also runs ``inset`` inside the skin's outline (towards the obstacles' centre, in
+    the plane normal to ``up``) and clears, by ``lift``, the highest of them within ``corridor`` of it (a
+    chord across a convex body would cut through it). Vertical lifts keep the probe over the skin it left or
+    goes to: a probe on a flank lifted along its beam would hang over the gap beside the body."""
     u = _unit(up, "up")
     Au, Bu = A.copy(), B.copy()
     Au[:3, 3] += u * lift
-    Bu[:3, 3] -= B[:3, 2] * lift
-    if obstacles is not None and inset > 0:
-        # the lifted way runs ``inset`` inside the skin's outline (towards the obstacles' centre, across the
-        # couch plane): a line's end lies on a flank, and the skin beside it may be steeper than the flank
-        c = np.asarray(obstacles, np.float64).reshape(-1, 3).mean(axis=0)
-        for T in (Au, Bu):
-            h = c - T[:3, 3]
-            h -= (h @ u) * u
-            dist = float(np.linalg.norm(h))
-            if dist > 1e-9:
-                T[:3, 3] += h / dist * min(inset, dist)
+    Bu[:3, 3] += u * lift
+    Ai, Bi = Au.copy(), Bu.copy()
     if obstacles is not None:
         ob = np.asarray(obstacles, np.float64).reshape(-1, 3)
-        a, b = A[:3, 3], B[:3, 3]
+        if inset > 0:
+            c = ob.mean(axis=0)
+            for T in (Ai, Bi):
+                h = c - T[:3, 3]
+                h -= (h @ u) * u
+                dist = float(np.linalg.norm(h))
+                if dist > 1e-9:
+                    T[:3, 3] += h / dist * min(inset, dist)
+        a, b = Ai[:3, 3], Bi[:3, 3]
         ab = (b - a) - ((b - a) @ u) * u
         L2 = float(ab @ ab)
         rel = ob - a
@@ -350,21 +394,42 @@ def lift_transition(A: FloatArray, B: FloatArray, lift: float = LIFT, spacing: f
         near = np.linalg.norm(d, axis=1) < corridor
         if near.any():
             h = float(np.max(ob[near] @ u)) + lift
-            for T in (Au, Bu):
+            for T in (Au, Bu, Ai, Bi):
                 T[:3, 3] += max(0.0, h - float(T[:3, 3] @ u)) * u
+    Ai[:3, :3], Bi[:3, :3] = A[:3, :3], B[:3, :3]
     out = []
-    for T0, T1 in ((A, Au), (Au, Bu), (Bu, B)):
+    for T0, T1 in ((A, Au), (Au, Ai), (Ai, Bi), (Bi, Bu), (Bu, B)):
         dist = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
+        if dist < 1e-9 and T0 is not A:
+            continue
         n = max(int(np.ceil(dist / spacing)), 1)
         out += [interpolate_transform(T0, T1, j / n) for j in range(1, n + 1)]
     return np.stack(out[:-1]) if len(out) > 1 else np.zeros((0, 4, 4))
 
 
+def _one_piece(sel: NDArray[np.bool_], along: FloatArray, seen: NDArray[np.bool_], max_gap: float
+               ) -> NDArray[np.bool_]:
+    """``sel`` reduced to one stretch along d_scan: split where neighbouring points lie more than ``max_gap``
+    apart, keep the stretch with the most visible points (then the longest)."""
+    idx = np.flatnonzero(sel)
+    if idx.size < 2:
+        return sel
+    order = idx[np.argsort(along[idx], kind="stable")]
+    cuts = np.flatnonzero(np.diff(along[order]) > max_gap) + 1
+    pieces = np.split(order, cuts)
+    best = max(pieces, key=lambda q: (int(seen[q].sum()), len(q)))
+    out = np.zeros_like(sel)
+    out[best] = True
+    return out
+
+
 def boustrophedon_path(roi: Roi, probe_width: float, *, overlap: float = OVERLAP,
                        slice_tolerance: float = SLICE_TOLERANCE, pose_spacing: float = 0.001, lift: float = LIFT,
-                       min_points: int = 4) -> ScanPath:
+                       min_points: int = 4, max_gap: float = 0.012) -> ScanPath:
     """Step 3 of the module docstring: the boustrophedon path over ``roi`` with lines ``Δ_scan =
-    probe_width · (1 − overlap)`` apart, poses every ``pose_spacing`` of arc length."""
+    probe_width · (1 − overlap)`` apart, poses every ``pose_spacing`` of arc length. A slice whose skin points
+    break by more than ``max_gap`` along d_scan (the gap between an arm and the trunk) keeps the stretch with
+    the most of the visible region."""
     dscan = line_spacing(probe_width, overlap)
     tol = positive("slice_tolerance", slice_tolerance)
     sp = positive("pose_spacing", pose_spacing)
@@ -380,10 +445,13 @@ def boustrophedon_path(roi: Roi, probe_width: float, *, overlap: float = OVERLAP
     across = roi.points @ roi.d_across
     pieces: list[FloatArray] = []
     labels: list[NDArray[np.int64]] = []
+    seen = roi.visible[roi.inside]
+    along = roi.points @ roi.d_scan
     for k, c in enumerate(centres):
         sel = np.abs(across - c) <= tol
         if sel.sum() < min_points:  # a line beyond the skin points (a narrow ROI edge): take the nearest slice
             sel = np.abs(across - across[np.argmin(np.abs(across - c))]) <= tol
+        sel = _one_piece(sel, along, seen, max_gap)
         pos, nrm = _fit_line(roi.points[sel], roi.normals[sel], roi.d_scan, min_points)
         if k % 2 == 1:
             pos, nrm = pos[::-1], nrm[::-1]

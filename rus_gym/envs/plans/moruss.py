@@ -14,8 +14,9 @@ Per target structure ``i`` (:data:`TARGETS`):
    rule — beside the couch on the target's side (the liver, on the midline-right, from the right), the
    platform as close to the couch as the CSA allows (:data:`BASE_CLEARANCE`), level with the target's
    centroid, facing the couch.
-3. **ROI and path** (II-C-3, :mod:`rus_gym.pipeline.boustrophedon`): the skin points from which the estimated
-   target lies within the imaging depth Δ_depth = 15 cm (the convex probe's depth), their bounding box along
+3. **ROI and path** (II-C-3, :mod:`rus_gym.pipeline.boustrophedon`): the skin points from whose convex-probe
+   window (the 60° sector swept about the beam, 15 cm deep: the CSA's window) the estimated target is
+   visible, their bounding box along
    the transversal scan direction, the boustrophedon of cubic B-splines, lines 36 mm apart (the 45 mm convex
    face with 20 % overlap). Skin: ``"atlas"`` — the exploration's body cloud (the paper re-scans the local
    surface at b*; the exploration cloud stands in for that scan); ``"oracle"`` — the subject's skin surface
@@ -43,7 +44,7 @@ __all__ = ["ABDOMINAL", "BASE_CLEARANCE", "IMAGING_DEPTH", "PLAN_VERSION", "REGI
            "BaseScan", "TargetPlan", "cached_plan", "fixed_base_pose", "oracle_base_pose",
            "plan_target", "scan_from_base", "track_path", "true_structure_points"]
 
-PLAN_VERSION = "moruss-plan-8"
+PLAN_VERSION = "moruss-plan-12"
 """Bump with any change of the planning stage that changes its output."""
 TARGETS = ("liver", "kidney_right", "kidney_left", "femur_right", "femur_left")
 """The paper's simulation targets (III-A)."""
@@ -51,6 +52,10 @@ ABDOMINAL = ("liver", "kidney_right", "kidney_left")
 REGISTRATIONS = ("atlas", "oracle")
 IMAGING_DEPTH = 0.15
 """Δ_depth: the convex probe's imaging depth (m)."""
+HALF_ANGLE = float(np.deg2rad(30.0))
+"""Half the convex probe's 60° sector: the visible region uses its swept window (as the CSA does)."""
+FACE_RADIUS = 0.045
+"""The convex face's radius (m), the apex offset of the window."""
 PROBE_WIDTH = 0.045
 """The convex face's chord (m): :data:`rus_gym.world.PROBE_SHAPES` ``"convex"``."""
 BASE_CLEARANCE = 0.05 + 0.30 + 0.03
@@ -59,7 +64,7 @@ reaches 5 cm beyond the body, the platform's half length is 0.30 m, and it keeps
 feasibility rule of the CSA (:func:`rus_gym.pipeline.csa.csa`)."""
 SKIN_STEP = 0.004
 """Grid step (m) of the oracle skin cloud."""
-MAX_NORMAL_ANGLE = float(np.deg2rad(45.0))
+MAX_NORMAL_ANGLE = float(np.deg2rad(65.0))
 """Skin leaning more than this from the couch normal is not scanned (rad): the probe's contact on steeper flanks
 is unreliable in the scene's contact model (plane proxies under the face), and a UR3 from a base beside the
 couch presses there nearly sideways."""
@@ -226,13 +231,14 @@ def plan_target(scene: Any, subject: Any, target: str, registration: str,
         b_star = oracle_base_pose(scene, truth)
         skin, normals = oracle_skin(scene)
         roi = target_roi(skin, estimate, IMAGING_DEPTH, skin_normals=normals, d_scan=d_scan, up=up,
-                         max_normal_angle=MAX_NORMAL_ANGLE)
+                         max_normal_angle=MAX_NORMAL_ANGLE, half_angle=HALF_ANGLE, face_radius=FACE_RADIUS)
         err = 0.0
     else:
         reg, b, cloud = atlas_inputs if atlas_inputs is not None else _atlas_inputs(scene, (target,))
         estimate = np.asarray(reg.structure(target), np.float64)
         b_star = b[target]
-        roi = target_roi(cloud, estimate, IMAGING_DEPTH, d_scan=d_scan, up=up, max_normal_angle=MAX_NORMAL_ANGLE)
+        roi = target_roi(cloud, estimate, IMAGING_DEPTH, d_scan=d_scan, up=up, max_normal_angle=MAX_NORMAL_ANGLE,
+                         half_angle=HALF_ANGLE, face_radius=FACE_RADIUS)
         err = _point_assd(estimate, truth)
     path = boustrophedon_path(roi, PROBE_WIDTH)
     uv = np.stack([truth @ roi.d_scan, truth @ roi.d_across], axis=1)
@@ -249,7 +255,8 @@ def plan_key(subject_id: int, scene: Any, target: str, registration: str) -> str
     payload = {"version": PLAN_VERSION, "subject": subject_key(subject_id),
                "T_world_body": np.round(scene.T_world_body, 9).tolist(), "robot": scene.robot.name,
                "target": target, "registration": registration,
-               "settings": [IMAGING_DEPTH, PROBE_WIDTH, BASE_CLEARANCE, SKIN_STEP, MAX_NORMAL_ANGLE]}
+               "settings": [IMAGING_DEPTH, PROBE_WIDTH, BASE_CLEARANCE, SKIN_STEP, MAX_NORMAL_ANGLE, HALF_ANGLE,
+                            FACE_RADIUS]}
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 

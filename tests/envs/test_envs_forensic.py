@@ -1,0 +1,241 @@
+"""RusForensic-v0 specifics (MORUSS): the base driven to b*, coverage along the paper's scan, fixed bases,
+residual vs absolute, lifts between lines; the boustrophedon planner and the forensic metrics on synthetic
+data with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from policies.baselines import make_baseline
+from rus_gym.anatomy import subject_ids
+from rus_gym.envs.forensic import ForensicEnv
+from rus_gym.errors import DegenerateInputError, UnknownNameError
+from rus_gym.pipeline import forensic_metrics as fm
+from rus_gym.pipeline.boustrophedon import boustrophedon_path, line_spacing, target_roi
+from rus_gym.pipeline.reconstruct import VoxelGrid
+
+SUBJECT = subject_ids("test")[0]
+TARGET = "liver"  # the paper's hardest target (Table 3); an episode runs in a few seconds
+
+
+def _run(env, policy_name, seed=0):
+    obs, info0 = env.reset(seed=seed)
+    policy = make_baseline(policy_name, env, seed=seed)
+    infos, rewards = [], []
+    done = False
+    while not done:
+        action, _ = policy.predict(obs)
+        obs, r, term, trunc, info = env.step(action)
+        infos.append(info)
+        rewards.append(r)
+        done = term or trunc
+    return info0, infos, rewards, term
+
+
+@pytest.fixture(scope="module")
+def moruss():
+    env = ForensicEnv(subjects=[SUBJECT], targets=(TARGET,), obs_mode="dict")
+    out = _run(env, "moruss")
+    yield env, out
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def fixed():
+    out = {}
+    for side in ("fixed_left", "fixed_right"):
+        env = ForensicEnv(subjects=[SUBJECT], targets=(TARGET,), obs_mode="features", base_placement=side)
+        out[side] = (env, _run(env, side))
+    yield out
+    for env, _ in out.values():
+        env.close()
+
+
+def test_reset_drives_the_base_near_b_star(moruss):
+    env, (info0, _, _, _) = moruss
+    goal, base = env.goal_pose, env.base_pose
+    np.testing.assert_allclose(goal, env.task.plan(TARGET).b_star)
+    # the navigator's 5 mm tolerance plus the drawn 5 mm (σ) localisation error per axis, 1° in yaw
+    assert np.hypot(*(base[:2] - goal[:2])) < 0.03
+    assert abs((base[2] - goal[2] + np.pi) % (2 * np.pi) - np.pi) < np.deg2rad(5)
+    assert info0["base_error"] == pytest.approx(np.hypot(*(base[:2] - goal[:2])))
+    # the robot's base stands where the episode says it does
+    np.testing.assert_allclose(env.task.scene.q[:3], env._base_joints(base), atol=2e-3)
+
+
+def test_coverage_rises_along_the_moruss_scan_and_the_terms_sum_to_the_reward(moruss):
+    env, (_, infos, rewards, _) = moruss
+    cov = np.array([i["coverage"] for i in infos])
+    assert np.all(np.diff(cov) >= 0)
+    assert cov[-1] > 0.2 and infos[-1]["final_coverage"] == pytest.approx(cov[-1])
+    for info, r in zip(infos, rewards):
+        terms = {k: v for k, v in info.items() if k.startswith("reward_")}
+        assert set(terms) == {"reward_coverage", "reward_quality", "reward_force", "reward_action"}
+        assert r == pytest.approx(sum(terms.values()), abs=1e-9)
+    # the coverage term counts the target's voxels: its sum is the final coverage in percentage points
+    assert sum(i["reward_coverage"] for i in infos) == pytest.approx(100 * env.w["coverage"] * cov[-1], rel=1e-6)
+    # the P law holds the force near 2.5 N on the lines
+    f = np.array([i["force"] for i in infos if i["on_line"] and i["in_contact"]])
+    assert abs(np.median(f) - 2.5) < 0.75
+
+
+def test_lifting_between_lines_does_not_end_the_episode(moruss):
+    _, (_, infos, _, terminated) = moruss
+    lifted = [i for i in infos if not i["on_line"] and not i["in_contact"]]
+    assert lifted, "the path has no lift between lines"
+    assert not terminated and "termination" not in infos[-1]
+    assert infos[-1]["progress"] == pytest.approx(1.0, abs=0.01)
+
+
+def test_fixed_left_and_right_change_the_base_pose_and_the_coverage(fixed, moruss):
+    envL, (_, infL, _, _) = fixed["fixed_left"]
+    envR, (_, infR, _, _) = fixed["fixed_right"]
+    gL, gR = envL.goal_pose, envR.goal_pose
+    T = envL.task.scene.T_world_body
+    xL, xR = ((g[:2] - T[:2, 3]) @ T[:2, 0] for g in (gL, gR))
+    assert xL > 0.3 and xR < -0.3  # the subject's left is body +x
+    assert gL[1] == pytest.approx(gR[1])  # both at the couch's longitudinal midpoint
+    hm = envL.task.scene.heightmap
+    assert gL[1] == pytest.approx(T[1, 3] + hm.y0 + hm.size_xy[1] / 2)
+    # the liver (right of the midline) from the contralateral (left) base: the paper's Table 3 finding; b*
+    # covers more than either stationary base
+    assert infL[-1]["final_coverage"] < 0.05
+    assert max(infL[-1]["final_coverage"], infR[-1]["final_coverage"]) < moruss[1][1][-1]["final_coverage"]
+
+
+def test_absolute_mode_replaces_the_law_and_residual_adds_to_it():
+    depth = {}
+    for mode in ("residual", "absolute"):
+        env = ForensicEnv(subjects=[SUBJECT], targets=(TARGET,), obs_mode="features", action_mode=mode,
+                          base_error_mm=0.0, base_yaw_error_deg=0.0)
+        env.reset(seed=1)
+        for _ in range(15):
+            law = env._law_depth  # the law's offset the step is commanded with
+            _, _, _, _, info = env.step(np.zeros(3))
+        depth[mode] = (info["depth_offset"], law)
+        env.close()
+    assert depth["absolute"][0] == 0.0  # a zero action commands no offset without the law
+    assert depth["residual"][0] != 0.0
+    assert depth["residual"][0] == pytest.approx(depth["residual"][1], abs=1e-15)  # the law's offset, added
+
+
+def test_bad_arguments_name_the_value():
+    with pytest.raises(UnknownNameError, match="spleen"):
+        ForensicEnv(subjects=[SUBJECT], targets=("liver", "spleen"))
+    with pytest.raises(UnknownNameError, match="middle"):
+        ForensicEnv(subjects=[SUBJECT], base_placement="middle")
+    with pytest.raises(UnknownNameError, match="ct"):
+        ForensicEnv(subjects=[SUBJECT], registration="ct")
+    with pytest.raises(ValueError, match="targets"):
+        ForensicEnv(subjects=[SUBJECT], targets=())
+    with pytest.raises(ValueError, match="base_error_mm"):
+        ForensicEnv(subjects=[SUBJECT], base_error_mm=-1.0)
+
+
+# --- boustrophedon on a synthetic body ---------------------------------------------------------------------
+def _dome(step=0.004):
+    """A 40 × 30 cm cylinder-topped slab: z = 0.1 + sqrt(0.3² − x²) − 0.3 over |x| ≤ 0.2, |y| ≤ 0.15."""
+    x, y = np.meshgrid(np.arange(-0.2, 0.2 + 1e-9, step), np.arange(-0.15, 0.15 + 1e-9, step))
+    z = 0.1 + np.sqrt(0.3**2 - x**2) - 0.3
+    n = np.stack([x / 0.3, np.zeros_like(x), np.sqrt(0.3**2 - x**2) / 0.3], axis=-1)
+    return np.stack([x, y, z], axis=-1).reshape(-1, 3), n.reshape(-1, 3)
+
+
+def test_roi_and_boustrophedon_over_a_synthetic_target():
+    skin, normals = _dome()
+    g = np.stack(np.meshgrid(np.linspace(-0.03, 0.03, 7), np.linspace(-0.04, 0.04, 9), np.linspace(0.0, 0.02, 3)),
+                 axis=-1).reshape(-1, 3)
+    roi = target_roi(skin, g, 0.15, skin_normals=normals)
+    # the visible region against a brute-force check: the beam (inward normal, 15 cm, every 0.5 mm) within the
+    # 6 mm hit radius of a target point
+    ts = np.arange(0.0, 0.15, 0.0005)
+    beams = skin[:, None, :] - ts[None, :, None] * normals[:, None, :]
+    d = cKDTree(g).query(beams.reshape(-1, 3))[0].reshape(len(skin), -1).min(axis=1)
+    brute = d <= 0.006
+    assert brute.sum() > 50
+    assert np.mean(roi.visible == brute) > 0.99
+    uv = np.stack([skin[brute, 0], skin[brute, 1]], axis=1)
+    np.testing.assert_allclose(roi.lo, uv.min(axis=0), atol=0.0041)  # one 4 mm grid step
+    np.testing.assert_allclose(roi.hi, uv.max(axis=0), atol=0.0041)
+    path = boustrophedon_path(roi, 0.045)
+    assert path.spacing == pytest.approx(line_spacing(0.045)) == pytest.approx(0.036)
+    assert path.n_lines == int(np.ceil((roi.hi[1] - roi.lo[1]) / 0.036 - 1e-9))
+    on = path.poses[path.line >= 0]
+    # probe orthogonal to the skin: the beam is the inward normal of the dome
+    p = on[:, :3, 3]
+    n_true = np.stack([p[:, 0] / 0.3, np.zeros(len(p)), np.sqrt(0.3**2 - p[:, 0] ** 2) / 0.3], axis=1)
+    assert np.all(np.einsum("ij,ij->i", on[:, :3, 2], -n_true) > np.cos(np.deg2rad(3)))
+    # on the skin, the array across the lines, lines alternate direction
+    np.testing.assert_allclose(p[:, 2], 0.1 + np.sqrt(0.3**2 - p[:, 0] ** 2) - 0.3, atol=1e-3)
+    assert np.all(np.abs(on[:, 1, 0]) > 0.99)
+    d0 = path.line_poses(0)[-1, 0, 3] - path.line_poses(0)[0, 0, 3]
+    d1 = path.line_poses(1)[-1, 0, 3] - path.line_poses(1)[0, 0, 3]
+    assert d0 * d1 < 0
+    steps = np.linalg.norm(np.diff(path.line_poses(0)[:, :3, 3], axis=0), axis=1)
+    np.testing.assert_allclose(steps[:-1], 0.001, atol=2e-4)  # equal arc length; the line's end point closes it
+    assert 0.00025 <= steps[-1] <= 0.0012
+    # the lifts leave the skin
+    lift = path.poses[path.line < 0, :3, 3]
+    assert lift[:, 2].max() > p[:, 2].max() + 0.015
+
+
+def test_roi_errors_are_clear():
+    skin, normals = _dome()
+    with pytest.raises(DegenerateInputError, match="no skin point sees the target"):
+        target_roi(skin, np.array([[0.0, 0.0, -0.5]]), 0.15, skin_normals=normals)
+    with pytest.raises(ValueError, match="skin_points"):
+        target_roi(np.zeros((5, 2)), np.zeros((1, 3)), 0.15)
+    with pytest.raises(ValueError, match="d_scan"):
+        target_roi(skin, np.zeros((1, 3)), 0.15, skin_normals=normals, d_scan=(0, 0, 1))
+
+
+# --- metrics -----------------------------------------------------------------------------------------------
+def test_esf_known_answers():
+    assert fm.esf([0, 0], [2, 2], [0.5, 0.5], [1.5, 1.5]) == pytest.approx(0.5)
+    assert fm.esf([0, 0], [2, 2], [0, 0], [2, 2]) == pytest.approx(1.0)
+    assert fm.esf([0, 0], [2, 2], [1, 1], [4, 1.5]) == pytest.approx(3.0)  # x: 3 from the centre, half 1
+    with pytest.raises(DegenerateInputError):
+        fm.esf([0, 0], [0, 2], [0, 0], [1, 1])
+
+
+def test_imaged_volume_interpolates_between_frames():
+    grid = VoxelGrid(np.zeros(3), 0.001, (40, 40, 40))
+    masks = np.ones((2, 10, 10), bool)
+    T = np.tile(np.eye(4), (2, 1, 1))
+    T[:, :3, 3] = [[0.005, 0.005, 0.005], [0.005, 0.005, 0.025]]  # 20 mm apart along z, planes parallel to x-y
+    alone = fm.imaged_volume(masks, T, (0.001, 0.001), grid, interpolate=False)
+    filled = fm.imaged_volume(masks, T, (0.001, 0.001), grid)
+    assert alone.sum() == 200 and filled.sum() == 100 * 21
+    target = np.zeros(grid.shape, bool)
+    target[5:15, 5:15, 5:30] = True  # 25 mm deep, of which 21 imaged
+    assert fm.coverage(filled, target) == pytest.approx(21 / 25)
+    assert fm.coverage(alone, target) == pytest.approx(2 / 25)
+
+
+def test_segmentation_metrics_against_a_consensus():
+    a = np.zeros((30, 30, 30), bool)
+    a[5:15, 5:15, 5:15] = True
+    b = np.roll(a, 2, axis=0)
+    c = np.roll(a, 1, axis=0)
+    cons = fm.consensus([a, c, c])
+    np.testing.assert_array_equal(cons, c)
+    assert fm.dice(a, a) == 1.0 and fm.dice(a, b) == pytest.approx(0.8)
+    # a 2-voxel shift: the faces normal to it move by 2 voxels, the others stay within one
+    assert fm.hd95(a, b, 0.001) == pytest.approx(0.002, abs=1e-9)
+    assert 0.0 < fm.assd(a, b, 0.001) < 0.002 and fm.assd(a, a, 0.001) == 0.0
+    moved = fm.icp_align(b, a, 0.001)
+    assert fm.dice(moved, a) > 0.95
+
+
+def test_snr_and_cnr_known_answers():
+    img = np.zeros((4, 4))
+    sig = np.zeros((4, 4), bool)
+    sig[:2] = True
+    img[:2] = [[10, 10, 30, 30], [10, 10, 30, 30]]  # μ 20, σ 10
+    img[2:] = [[0, 0, 10, 10], [0, 0, 10, 10]]  # μ 5, σ 5
+    assert fm.snr(img, sig) == pytest.approx(20 * np.log10(2.0))
+    assert fm.cnr(img, sig, ~sig) == pytest.approx(15 / np.sqrt(125))
+    with pytest.raises(DegenerateInputError):
+        fm.snr(np.ones((4, 4)), sig)
