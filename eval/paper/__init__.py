@@ -11,6 +11,7 @@ from typing import Final
 PAPERS: Final[dict[str, str]] = {
     "tang2024": "eval.paper.tang2024",
     "huang": "eval.paper.huang",
+    "arus": "eval.paper.arus",
 }
 """Paper name → module implementing it. Other papers add a row here."""
 
