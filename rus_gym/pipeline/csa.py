@@ -896,6 +896,8 @@ def csa(
     if not ROBOTS[check_choice("robot", robot, ROBOTS)].mobile:
         raise ValueError(f"robot={robot!r} has no mobile base; allowed: 'ur3_mobile'")
     cm = capability_map(robot) if cmap is None else cmap
+    if cm.robot != robot:
+        raise ValueError(f"cmap is the capability map of robot {cm.robot!r}; allowed: a map of robot={robot!r}")
     win = UsWindow.convex() if window is None else window
     tgt = np.asarray(atlas.organs[target], dtype=np.float64)
     if len(tgt) == 0:
