@@ -9,7 +9,8 @@ tilt and depth, and the multi-rate control loop over MuJoCo.
   pose they command from a planned pose (Tang Eq. 13/16 in the probe frame).
 * :class:`MultiRateLoop` — one control period: the robot target moves at 30 Hz and is interpolated in joint
   space over the period (as an industrial controller's servo loop does), force is sampled at ~200 Hz for the
-  force law, MuJoCo steps at 510 Hz underneath (Tang section 3; DESIGN.md "Rates").
+  force law, MuJoCo steps at 510 Hz underneath (Tang section 3; DESIGN.md "Rates"). A torque robot (the Panda of
+  ARUS) takes the pose as its Cartesian impedance set-point for the period, MuJoCo and the law at 1020 Hz.
 """
 
 from __future__ import annotations
@@ -160,22 +161,55 @@ class ProbeCommand:
 
 
 class MultiRateLoop:
-    """One control period of ``scene``: IK to the commanded probe pose, the joint target interpolated over
-    the period in ``chunks`` of physics substeps, and the contact force read after each chunk."""
+    """One control period of ``scene``.
+
+    Position-servoed robots: IK to the commanded probe pose, the joint target interpolated over the period in
+    ``chunks`` of physics substeps, and the contact force read after each chunk. Torque robots
+    (``scene.torque_controlled``, the Panda): the commanded pose is the Cartesian impedance set-point for the whole
+    period (the 30 Hz target of ARUS's controller, held while the law runs at every 1 kHz step; no IK and no joint
+    target — a joint target would switch the impedance law off), the force read after each chunk. ``chunks`` sum
+    to 17 (510 Hz); a scene with a multiple of that many substeps (34 at 1020 Hz) gets each chunk scaled."""
 
     def __init__(self, chunks: Sequence[int] = FORCE_CHUNKS):
         if not chunks or any(int(n) < 1 for n in chunks):
             raise ValueError(f"chunks={chunks!r}; allowed: a non-empty list of substep counts >= 1")
         self.chunks = tuple(int(n) for n in chunks)
+        self._scaled: dict[int, tuple[int, ...]] = {}
+
+    def chunks_for(self, n_substeps: int | None) -> tuple[int, ...]:
+        """The chunks for a scene of ``n_substeps`` per period: as given when they sum to it (or it is unknown),
+        scaled by an integer factor, or else ``n_substeps`` spread over as many chunks as evenly as possible."""
+        total = sum(self.chunks)
+        if n_substeps is None or n_substeps == total:
+            return self.chunks
+        out = self._scaled.get(n_substeps)
+        if out is None:
+            if n_substeps % total == 0:
+                out = tuple(n * (n_substeps // total) for n in self.chunks)
+            else:
+                k = min(len(self.chunks), n_substeps)
+                out = tuple(n_substeps // k + (1 if i < n_substeps % k else 0) for i in range(k))
+            self._scaled[n_substeps] = out
+        return out
 
     def run(self, scene: Scene, T_world_probe: FloatArray,
             on_force: Callable[[float, float], object] | None = None) -> None:
         """Move ``scene`` towards ``T_world_probe`` over one period; ``on_force(force_N, dt_s)`` gets each
         force sample and the time it covers (its return value is ignored)."""
+        chunks = self.chunks_for(getattr(scene, "n_substeps", None))
+        if getattr(scene, "torque_controlled", False):
+            scene.set_probe_target(T_world_probe)
+            if on_force is None:  # one call: the compiled torque loop runs the whole period
+                scene.step_control_period()
+                return
+            for n in chunks:
+                scene.step_control_period(n_substeps=n)
+                on_force(scene.contact_force_normal(), n * scene.model.opt.timestep)
+            return
         q_from = scene.q_target
         q_to = scene.set_probe_target(T_world_probe).q
-        n_chunks = len(self.chunks)
-        for c, n in enumerate(self.chunks):
+        n_chunks = len(chunks)
+        for c, n in enumerate(chunks):
             scene.set_joint_target(q_from + (c + 1) / n_chunks * (q_to - q_from))
             scene.step_control_period(n_substeps=n)
             if on_force is not None:
@@ -186,7 +220,7 @@ def place_probe(scene: Scene, T_world_probe: FloatArray, settle_periods: int = 3
     """Start a path: the robot at rest with the probe on ``T_world_probe`` (IK from the home pose, physics reset
     there), then ``settle_periods`` control periods to let the contact settle (not agent time)."""
     scene.reset()
-    res = scene.set_probe_target(T_world_probe, max_iter=200)
+    res = scene.set_probe_target(T_world_probe, max_iter=200, ik=True)
     scene.reset(q=res.q)
     scene.set_probe_target(T_world_probe)
     for _ in range(settle_periods):

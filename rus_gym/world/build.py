@@ -21,7 +21,7 @@ from rus_gym.world.kinematics import RobotKinematics
 from rus_gym.world.probes import EDGE_SENSOR_RANGE, PROBE_SHAPES, ProbeShape
 from rus_gym.world.rendering import GROUP_BODY, GROUP_FACE, GROUP_PROXY, GROUP_SKIN, GROUP_VISUAL
 from rus_gym.world.robots import ROBOTS, UR3_MOUNT_FORWARD, robot_urdf
-from rus_gym.world.scene import CAMERA_MOUNTS, CONTROL_PERIOD, N_SUBSTEPS, Scene
+from rus_gym.world.scene import CAMERA_MOUNTS, CONTROL_PERIOD, Scene, substeps_of
 from rus_gym.world.sensors import FT_SENSOR_THICKNESS
 
 __all__ = ["COUCH_HEIGHT", "FACE_BOX_HALF_HEIGHT", "build_scene"]
@@ -246,7 +246,8 @@ def build_scene(
 
     spec = mujoco.MjSpec.from_string(robot_urdf(robot))
     spec.modelname = f"rus_{robot}_{probe}"
-    spec.option.timestep = CONTROL_PERIOD / N_SUBSTEPS
+    # 510 Hz for the position-servoed arms, 1020 Hz for the torque-controlled Panda (the Franka's 1 kHz loop)
+    spec.option.timestep = CONTROL_PERIOD / substeps_of(rspec.actuation)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     spec.compiler.autolimits = True

@@ -17,8 +17,11 @@ stepping, poses and control.
 
 Speed: explicit contact pairs only (no broadphase: robot links do not collide with anything), joint position
 servos with implicit damping (``implicitfast``), gravity compensation on the robot bodies (the UR and Franka
-controllers compensate gravity internally), and a step of 1/510 s: one 30 Hz control period is
-``mj_step(nstep=17)`` after one warm-started DLS IK solve.
+controllers compensate gravity internally). Position-servoed robots step at 1/510 s: one 30 Hz control period is
+``mj_step(nstep=17)`` after one warm-started DLS IK solve. The torque-controlled Panda steps at 1/1020 s (34 steps
+per period, the Franka's 1 kHz torque loop) with the Cartesian impedance law evaluated at every step in compiled
+code (:mod:`rus_gym.world.torque`: ``mj_step1`` → law → ``mj_step2``, no Python between the steps) and no IK: its
+probe target is the impedance set-point.
 """
 
 from __future__ import annotations
@@ -46,15 +49,26 @@ from rus_gym.world.rendering import SceneRenderer
 from rus_gym.world.robots import RobotSpec
 from rus_gym.world.sensors import ProbeSensors
 from rus_gym.world.surface import SkinSurface
+from rus_gym.world.torque import TORQUE_SUBSTEPS, TorqueLoop
 
-__all__ = ["CAMERA_MOUNTS", "CONTROL_PERIOD", "N_SUBSTEPS", "Scene"]
+__all__ = ["CAMERA_MOUNTS", "CONTROL_PERIOD", "N_SUBSTEPS", "TORQUE_SUBSTEPS", "Scene", "substeps_of"]
 
 FloatArray = NDArray[np.float64]
 
 CONTROL_PERIOD: Final = 1.0 / 30.0
 """Robot target update period, s (Tang section 3: 30 Hz)."""
 N_SUBSTEPS: Final = 17
-"""Physics steps per control period: 17 × 30 Hz = 510 Hz ≥ the 500 Hz DESIGN.md asks for."""
+"""Physics steps per control period of a position-servoed robot: 17 × 30 Hz = 510 Hz ≥ the 500 Hz DESIGN.md asks
+for. Torque robots take :data:`~rus_gym.world.torque.TORQUE_SUBSTEPS` (34: 1020 Hz)."""
+_JOINT_PD_KP: Final = (200.0, 200.0, 200.0, 200.0, 60.0, 60.0, 30.0)
+"""Joint PD gains (N·m/rad) of a torque robot without a Cartesian target."""
+
+
+def substeps_of(actuation: str) -> int:
+    """Physics steps per 30 Hz control period for a robot's ``actuation`` ("position" or "torque")."""
+    return TORQUE_SUBSTEPS if actuation == "torque" else N_SUBSTEPS
+
+
 CAMERA_MOUNTS: Final = ("eye_in_hand", "bracket", "joint4", "none")
 """Where the scene's RGB-D camera can be mounted."""
 
@@ -99,7 +113,8 @@ class Scene:
         self.T_mount_camera = T_mount_camera
         self.camera_body = camera_body
         self.control_period = CONTROL_PERIOD
-        self.n_substeps = N_SUBSTEPS
+        self.n_substeps = substeps_of(robot.actuation)
+        """Physics steps per control period (17 at 510 Hz; 34 at 1020 Hz for a torque robot)."""
         self.surface = SkinSurface.of(heightmap)
         """The skin and its one bilinear kernel (shared by contact, coupling and the camera)."""
         self._surface_args = self.surface.args
@@ -132,6 +147,11 @@ class Scene:
         self._impedance = (
             CartesianImpedanceController(kin, q_null=q_home) if robot.actuation == "torque" else None
         )
+        self._torque_loop: TorqueLoop | None = None
+        if self._impedance is not None:
+            c = self._impedance
+            self._torque_loop = TorqueLoop(model, self.data, kin.joint_names(), self.sensors.probe_body, c.K, c.D,
+                                           c.k_null, c.q_null, np.array(_JOINT_PD_KP[: self._nq]), c.torque_limit)
         self._renderer = SceneRenderer(model)
         self._geom_classes: NDArray[np.int8] | None = None  # colour classes, filled by the RGB-D camera
         self.reset()
@@ -187,6 +207,11 @@ class Scene:
     def q(self) -> FloatArray:
         """Joint positions in the kinematics' order (mobile base x, y, yaw first for ``ur3_mobile``)."""
         return self.data.qpos[self._qadr].copy()
+
+    @property
+    def torque_controlled(self) -> bool:
+        """True for a torque robot (the Panda): its probe target is the Cartesian impedance set-point."""
+        return self._impedance is not None
 
     @property
     def q_target(self) -> FloatArray:
@@ -249,23 +274,38 @@ class Scene:
         """Pose of the flange in the world, from the MuJoCo state."""
         return self.T_world_probe() @ invert(self.T_flange_probe)
 
-    def set_probe_target(self, T_world_probe_target: ArrayLike, *, max_iter: int = 8) -> IKResult:
-        """Position-based Cartesian control: set the probe pose the robot moves to.
+    def set_probe_target(self, T_world_probe_target: ArrayLike, *, max_iter: int = 8,
+                         ik: bool | None = None) -> IKResult:
+        """Cartesian control: set the probe pose the robot moves to.
 
         Position-servoed robots: one damped least-squares IK solve (warm-started from the current target, so a
         few iterations suffice at 30 Hz), joint limits respected; the joint servos track the solution during
-        the following control period(s). Torque robots (Panda): the target becomes the set-point of the
-        Cartesian impedance controller, evaluated every physics step. For ``ur3_mobile`` the base joints are
-        held.
+        the following control period(s). For ``ur3_mobile`` the base joints are held. Torque robots (Panda): the
+        target becomes the set-point of the Cartesian impedance controller, evaluated every physics step, and no
+        IK is solved (the law needs none) — the result then holds the current joint positions with
+        ``iterations=0``, ``converged=False`` and NaN errors. ``ik=True`` solves it for any robot (e.g. to reset
+        the arm onto a pose: :func:`rus_gym.envs.scan.place_probe`) without changing the joint target of a
+        torque robot.
         """
         T = checked_transform(T_world_probe_target, "T_world_probe_target")
         self._T_target = T
+        torque = self._impedance is not None
+        if torque and not ik:
+            return IKResult(self.data.qpos[self._qadr].copy(), False, float("nan"), float("nan"), 0)
+        return self.solve_ik(T, max_iter=max_iter, _checked=True, _apply=not torque)
+
+    def solve_ik(self, T_world_probe: ArrayLike, *, max_iter: int = 8, _checked: bool = False,
+                 _apply: bool = False) -> IKResult:
+        """The joint solution for the probe at ``T_world_probe`` (DLS IK warm-started from the joint target;
+        the mobile base held) without moving the robot."""
+        T = T_world_probe if _checked else checked_transform(T_world_probe, "T_world_probe")
         active = None
         if self.robot.mobile:
             active = np.ones(self._nq, dtype=bool)
             active[:3] = False
-        res = _ik_dls(self.kin, T, self._q_target.copy(), int(max_iter), 1e-4, 1e-3, 1e-2, 0.4, active)
-        if self.robot.actuation == "position":
+        res = _ik_dls(self.kin, np.asarray(T), self._q_target.copy(), int(max_iter), 1e-4, 1e-3, 1e-2, 0.4,
+                      active)
+        if _apply:
             self._q_target = res.q
             self.data.ctrl[:] = res.q
         return res
@@ -282,28 +322,19 @@ class Scene:
             self.data.ctrl[:] = qa
 
     def step_control_period(self, n_substeps: int | None = None) -> None:
-        """Advance one 30 Hz control period (``N_SUBSTEPS`` physics steps at 510 Hz)."""
+        """Advance one 30 Hz control period (:attr:`n_substeps` physics steps: 17 at 510 Hz, or 34 at 1020 Hz
+        with the impedance law at every step for a torque robot), or ``n_substeps`` steps."""
         n = self.n_substeps if n_substeps is None else int(check_range("n_substeps", n_substeps, 1, 10_000))
         self._update_surface()
-        m, d = self.model, self.data
-        if self._impedance is None:
-            mujoco.mj_step(m, d, nstep=n)
+        if self._torque_loop is None:
+            mujoco.mj_step(self.model, self.data, nstep=n)
             return
-        ctrl = self._impedance
-        lim = m.actuator_ctrlrange
-        for _ in range(n):
-            q = d.qpos[self._qadr]
-            v = d.qvel[self._vadr]
-            if self._T_target is None:
-                tau = self.robot_joint_pd(q, v)
-            else:
-                tau = ctrl.torque(q, v, self._T_target)
-            d.ctrl[:] = np.clip(tau, lim[:, 0], lim[:, 1])
-            mujoco.mj_step(m, d)
+        self._torque_loop.run(n, self._T_target, self._q_target)
 
     def robot_joint_pd(self, q: FloatArray, v: FloatArray) -> FloatArray:
-        """Joint-space PD torque toward the joint target (torque robots without a Cartesian target)."""
-        kp = np.array([200.0, 200.0, 200.0, 200.0, 60.0, 60.0, 30.0])[: self._nq]
+        """Joint-space PD torque toward the joint target (torque robots without a Cartesian target; the compiled
+        loop of :mod:`rus_gym.world.torque` evaluates the same law)."""
+        kp = np.array(_JOINT_PD_KP)[: self._nq]
         return kp * (self._q_target - q) - 2.0 * np.sqrt(kp * 0.5) * v
 
     # --- sensing (rus_gym.world.sensors) ------------------------------------------------------------------

@@ -18,7 +18,8 @@ def test_every_scene_steps_one_second_of_random_joint_targets_without_warnings(
     robot: str, probe: str
 ) -> None:
     scene = build_scene(torso_heightmap(), robot=robot, probe=probe)
-    assert scene.model.opt.timestep * N_SUBSTEPS == pytest.approx(CONTROL_PERIOD)
+    assert scene.model.opt.timestep * scene.n_substeps == pytest.approx(CONTROL_PERIOD)
+    assert scene.n_substeps == (34 if scene.robot.actuation == "torque" else N_SUBSTEPS)
     assert 1.0 / scene.model.opt.timestep >= 500.0
     rng = np.random.default_rng(0)
     arm = slice(3, None) if scene.robot.mobile else slice(None)
