@@ -67,6 +67,9 @@ def test_the_two_sensor_rule_balances_the_sensors_and_fits_the_probe_better_than
         assert "termination" not in infos[-1]
         assert 0.0 < infos[-1]["final_coverage"] <= 1.0
     assert stats["two_sensor"]["coupling"] > stats["rigid"]["coupling"] + 0.05
+    # Fig. 12: without the feedback a block of the target under the swept face is left empty (uncoupled lines)
+    empty = {name: infos[-1]["final_empty_fraction"] for name, (_, infos) in episodes.items()}
+    assert empty["two_sensor"] < 0.01 and empty["rigid"] > empty["two_sensor"] + 0.02
     assert stats["two_sensor"]["imbalance"] < 0.5 * stats["rigid"]["imbalance"]
     assert stats["two_sensor"]["max_force"] < 15.0
 

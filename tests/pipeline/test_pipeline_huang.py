@@ -131,3 +131,27 @@ def test_sweep_poses_put_the_beam_into_the_skin_and_the_array_across_the_sweep()
         np.testing.assert_allclose(matrix_from_uvw(*poses.uvw[0]), poses.T_ref_probe[0][:3, :3], atol=1e-9)
     with pytest.raises(DegenerateInputError, match="coincide"):
         sweep_poses(np.zeros((3, 3)), cloud)
+
+
+def test_sonix_frame_resampling_keeps_a_linear_image_and_marks_no_data():
+    from rus_gym.pipeline.huang import SONIX_FRAME, SONIX_SPACING, sonix_resample
+
+    # a source image linear in probe x and z: grey = 1000·x + 2000·z (x, z in m), 0.25 mm pixels
+    px, x0, z0 = 0.00025, -0.02, 0.0
+    rows, cols = np.mgrid[0:170, 0:160]
+    x, z = x0 + (cols + 0.5) * px, z0 + (rows + 0.5) * px
+    src = (1000 * x + 2000 * z)[None].astype(np.float32)
+    valid = np.ones(src.shape[1:], bool)
+    valid[:, :4] = False  # the first columns without data
+    out = sonix_resample(src, x0, z0, px, valid)
+    assert out.shape == (1, SONIX_FRAME[1], SONIX_FRAME[0])
+    v, u = np.mgrid[0:SONIX_FRAME[1], 0:SONIX_FRAME[0]]
+    xs, zs = (u - 0.5 * (SONIX_FRAME[0] - 1)) * SONIX_SPACING[0], (v + 0.5) * SONIX_SPACING[1]
+    ok = ~np.isnan(out[0])
+    np.testing.assert_allclose(out[0][ok], (1000 * xs + 2000 * zs)[ok], atol=1e-3)
+    # no data outside the source (the Sonix field is 59 mm wide, the source 40 mm) and next to invalid pixels
+    assert np.isnan(out[0][np.abs(xs) > 0.0201]).all()
+    assert np.isnan(out[0][(xs < x0 + 4 * px) & (zs < 0.04)]).all()
+    assert ok[(np.abs(xs) < 0.015) & (zs > 0.001) & (zs < 0.04)].all()
+    with pytest.raises(ValueError, match="pixel"):
+        sonix_resample(src, x0, z0, 0.0)

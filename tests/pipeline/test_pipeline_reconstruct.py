@@ -169,3 +169,26 @@ def test_volume_metrics():
     truth = _smooth(_centres(g)).reshape(g.shape)
     assert intensity_rmse(reconstruct_bezier(fr, g), truth) < 0.01
     assert dice(reconstruct_bezier(fr, g) > 0.5, truth > 0.5) > 0.95
+
+
+def test_pnn_in_chunks_equals_pnn_at_once_and_nan_pixels_carry_no_data():
+    from rus_gym.pipeline.reconstruct import TrackedFrames, pnn_accumulate, pnn_volume
+
+    frames = synthetic_sweep(_smooth, n_frames=20, size=(30, 24), spacing=0.0005, length=0.01)
+    grid = VoxelGrid.around(frames, 0.001)
+    whole = reconstruct_pnn(frames, grid, fill_passes=0)
+    acc, cnt = pnn_accumulate(TrackedFrames(frames.images[:7], frames.T_ref_image[:7], frames.spacing), grid)
+    acc, cnt = pnn_accumulate(TrackedFrames(frames.images[7:], frames.T_ref_image[7:], frames.spacing), grid, acc,
+                              cnt)
+    np.testing.assert_allclose(pnn_volume(acc, cnt, fill_passes=0), whole, rtol=1e-6)
+    # the right half of every frame without data (NaN): only voxels the left halves reach are filled
+    img = frames.images.copy()
+    img[:, :, 12:] = np.nan
+    half = reconstruct_pnn(TrackedFrames(img, frames.T_ref_image, frames.spacing), grid, fill_passes=0)
+    left = reconstruct_pnn(TrackedFrames(frames.images[:, :, :12], frames.T_ref_image, frames.spacing), grid,
+                           fill_passes=0)
+    np.testing.assert_array_equal(np.isnan(half), np.isnan(left))
+    np.testing.assert_allclose(half[~np.isnan(half)], left[~np.isnan(left)], rtol=1e-6)
+    assert np.isnan(half).sum() > np.isnan(whole).sum()
+    with pytest.raises(ValueError, match="grid's shape"):
+        pnn_accumulate(frames, grid, acc[:-1], cnt[:-1])
