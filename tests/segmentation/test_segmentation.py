@@ -277,6 +277,17 @@ def test_shipped_forearm_weights_beat_trivial_baselines(held_out_forearm):
     assert np.nanmean(dice[1:]) > 0.6 > np.nanmean(trivial[1:]) + 0.5, (dice, trivial)
 
 
+@pytest.mark.slow
+def test_shipped_realistic_phantom_weights_segment_held_out_speckle():
+    """Table II's five classes on a speckle realisation and poses never trained on (measured: 0.85–0.95)."""
+    _require("arus_realistic")
+    seg = load_segmenter("arus_realistic")
+    frames = load_dataset("arus_realistic", "test", per_source=8, sources=[20000], cache=False)
+    pred, _ = seg.predict(frames.bmode)
+    dice, _ = dice_iou(pred, frames.target, seg.task.n_classes)
+    assert np.all(dice[1:] > 0.75), dice
+
+
 def test_corrupt_weights_raise(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x00" * 100)
