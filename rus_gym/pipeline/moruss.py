@@ -33,13 +33,15 @@ percentile; height is what organ positions follow best), then aligned by robust 
 unlike the atlas: on an obese test subject (1102, BMI 33) least-squares ICP gives a left-femur ASSD of 36 mm,
 the Tukey ICP 9 mm; over test subjects 1100–1104 the mean ASSD of the five targets is 10.4 mm for the scaled
 frame alignment alone, 8.3 mm with least-squares ICP and 7.6 mm with the Tukey ICP. (Adding the couch around
-the body to the ICP, to pin height and roll, made it worse: 15.3 mm.)
+the body to the ICP, to pin height and roll, made it worse: 15.3 mm. These comparisons used the 4000-point
+atlas and unclosed 6 mm shells; with full-resolution structures and :func:`surface_shell` the Tukey ICP gives
+liver 7.7, kidneys 10.2 / 10.3, femurs 5.8 / 5.8 mm — Table 2 of the paper: 19.5, 12.9 / 15.2, 24.6 / 24.3.)
 ``T_world_atlas = T_icp · T_world_body · S(s) · T_body_atlas`` is a similarity: its 3×3 block is ``s·R``.
 The atlas structures map to the world as ``world O_i = T_world_atlas · atlas O_i`` (§II-C-2).
 
 **ASSD (Table 2).** :func:`assd`: the average symmetric surface distance ``(Σ_a d(a, B) + Σ_b d(b, A)) /
 (|A| + |B|)`` between two point sets; with ``surface_spacing`` each volumetric set is first reduced to its
-boundary (voxels at that spacing with an empty 6-neighbour).
+boundary (:func:`surface_shell`: voxels at that spacing, closed and hole-filled, with an empty 6-neighbour).
 """
 
 from __future__ import annotations
@@ -463,21 +465,22 @@ def base_pose_in_world(b_star: ArrayLike, registration: AtlasRegistration) -> tu
 
 def surface_shell(points: ArrayLike, spacing: float) -> FloatArray:
     """Boundary of a volumetric point set: centres of the occupied ``spacing`` voxels with an empty
-    6-neighbour."""
+    6-neighbour, after a morphological closing (3×3×3) and hole filling of the occupancy — so a thinned voxel
+    cloud (the atlas keeps every k-th voxel) yields its outer surface, not the gaps between its points."""
+    from scipy import ndimage
+
     p = points3(points, "points", 1)
     positive("spacing", spacing)
     idx = np.floor(p / spacing).astype(np.int64)
-    lo = idx.min(axis=0) - 1
-    ext = idx.max(axis=0) - lo + 2
+    lo = idx.min(axis=0) - 2
+    ext = idx.max(axis=0) - lo + 3
     if int(np.prod(ext)) > 50_000_000:
         raise ValueError(f"spacing={spacing!r} m gives a {ext.tolist()} voxel grid; allowed: ≤ 5e7 voxels")
     occ = np.zeros(tuple(int(e) for e in ext), dtype=bool)
     rel = idx - lo
     occ[rel[:, 0], rel[:, 1], rel[:, 2]] = True
-    inner = occ.copy()
-    for ax in range(3):
-        inner[1:-1, 1:-1, 1:-1] &= np.roll(occ, 1, axis=ax)[1:-1, 1:-1, 1:-1]
-        inner[1:-1, 1:-1, 1:-1] &= np.roll(occ, -1, axis=ax)[1:-1, 1:-1, 1:-1]
+    occ = ndimage.binary_fill_holes(ndimage.binary_closing(occ, structure=np.ones((3, 3, 3), dtype=bool)) | occ)
+    inner = ndimage.binary_erosion(occ, structure=ndimage.generate_binary_structure(3, 1))
     cells = np.argwhere(occ & ~inner) + lo
     return np.asarray((cells + 0.5) * spacing, dtype=np.float64)
 

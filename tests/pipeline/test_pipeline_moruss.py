@@ -133,6 +133,12 @@ def test_assd_known_values():
     assert M.assd(a, b) == pytest.approx((0.2 + np.sqrt(1.01)) / 3)
     shell = M.surface_shell(g, 0.003)
     assert len(shell) == 1000 - 8**3  # a 10³ cube minus its 8³ interior
+    # a thinned voxel cloud (every 11th voxel, as the atlas keeps them: < 1 per 6 mm cell) has the same outer
+    # surface at 6 mm
+    g2 = np.stack(np.meshgrid(*[np.arange(20) * 0.003] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.0015
+    full, thin = M.surface_shell(g2, 0.006), M.surface_shell(g2[::11], 0.006)
+    assert len(full) == 1000 - 8**3 and len(thin) == pytest.approx(len(full), rel=0.01)  # corners may miss
+    assert M.assd(g2[::11], g2, surface_spacing=0.006) < 0.0005
     far = M.assd(g, g + np.array([0.009, 0, 0]), surface_spacing=0.003)
     assert far > M.assd(g, g + np.array([0.003, 0, 0]), surface_spacing=0.003) > 0
     with pytest.raises(DegenerateInputError):
