@@ -55,7 +55,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, Protocol
 
 import numba
 import numpy as np
@@ -81,6 +81,7 @@ __all__ = [
     "SkinHeight",
     "UsWindow",
     "arm_frame_windows",
+    "base_pose_in_world",
     "capability_map",
     "csa",
     "csa_lut",
@@ -975,6 +976,27 @@ def csa(
         info={"max_coverage": cmax, "candidates": float(len(cand)), "roi_points": float(len(roi)),
               "target_points": float(len(tgt))},
     )
+
+
+class _HasTransform(Protocol):
+    @property
+    def T_world_atlas(self) -> FloatArray: ...
+
+
+def base_pose_in_world(b_star: ArrayLike, registration: _HasTransform) -> tuple[float, float, float]:
+    """``world b* = T_world_atlas · atlas b*`` (§II-C-2) as a floor pose ``(x, y, yaw)`` in the world (m, m,
+    rad, yaw about the world z): the position is the atlas point ``(x, y, 0)`` mapped and dropped to the
+    floor, the heading the mapped direction ``(cos θ, sin θ, 0)``. ``registration``: anything with a
+    ``T_world_atlas`` (:class:`rus_gym.pipeline.moruss.AtlasRegistration`). The scene's base joints move in
+    the frame of the body on the floor; with the default ``T_world_body`` (no rotation) that is the world's
+    x, y, yaw."""
+    b = np.asarray(b_star, dtype=np.float64)
+    if b.shape != (3,) or not np.all(np.isfinite(b)):
+        raise ValueError(f"b_star must be 3 finite numbers [x, y, theta], got {b.tolist()}")
+    T = registration.T_world_atlas
+    p = T[:3, :3] @ np.array([b[0], b[1], 0.0]) + T[:3, 3]
+    d = T[:3, :3] @ np.array([np.cos(b[2]), np.sin(b[2]), 0.0])
+    return float(p[0]), float(p[1]), float(np.arctan2(d[1], d[0]))
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -63,6 +63,7 @@ from rus_gym.pipeline.csa import (
     CapabilityMap,
     CsaResult,
     UsWindow,
+    base_pose_in_world,
     capability_map,
     csa,
     csa_lut,
@@ -442,20 +443,6 @@ def register_atlas(
     ev = reg.evaluate_registration(src, tgt, float(max_distances[-1]) if max_distances else 0.015, T_icp)
     return AtlasRegistration(T_world_atlas=T_icp @ T0, scale=float(s), fitness=float(ev.fitness),
                              inlier_rmse=float(ev.inlier_rmse), atlas=atlas)
-
-
-def base_pose_in_world(b_star: ArrayLike, registration: AtlasRegistration) -> tuple[float, float, float]:
-    """``world b* = T_world_atlas · atlas b*`` (§II-C-2) as a floor pose ``(x, y, yaw)`` in the world (m, m,
-    rad, yaw about the world z): the position is the atlas point ``(x, y, 0)`` mapped and dropped to the
-    floor, the heading the mapped direction ``(cos θ, sin θ, 0)``. The scene's base joints move in the frame of
-    the body on the floor; with the default ``T_world_body`` (no rotation) that is the world's x, y, yaw."""
-    b = np.asarray(b_star, dtype=np.float64)
-    if b.shape != (3,) or not np.all(np.isfinite(b)):
-        raise ValueError(f"b_star must be 3 finite numbers [x, y, theta], got {b.tolist()}")
-    T = registration.T_world_atlas
-    p = T[:3, :3] @ np.array([b[0], b[1], 0.0]) + T[:3, 3]
-    d = T[:3, :3] @ np.array([np.cos(b[2]), np.sin(b[2]), 0.0])
-    return float(p[0]), float(p[1]), float(np.arctan2(d[1], d[0]))
 
 
 # --------------------------------------------------------------------------------------------------------
