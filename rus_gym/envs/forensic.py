@@ -55,10 +55,13 @@ indentation of 2.5 N.
 
 ## Episode End
 Termination: contact force above ``force_abort`` (15 N). Truncation: the end of the path (or the time limit).
-The last step's ``info`` carries ``final_coverage`` (C_i: the frames are < 1 mm apart, denser than half a
-coverage voxel, so the running coverage equals the interpolated-scan coverage of
-:func:`rus_gym.pipeline.forensic_metrics.imaged_volume`), ``esf`` (the ROI's encompassment of the true target)
-and ``atlas_assd`` (m, estimated vs true structure).
+The last step's ``info`` carries ``final_coverage`` (the share of the true target's voxels imaged visibly,
+the reward's measure), ``final_fov_coverage`` (the paper's C_i: target voxels inside the field of view of the
+coupled scanlines, attenuation and shadows aside; the frames are < 1 mm apart, denser than half a coverage
+voxel, so the running count equals the interpolated-scan coverage of
+:func:`rus_gym.pipeline.forensic_metrics.imaged_volume`), ``esf`` (the ROI's encompassment of the true target),
+``atlas_assd`` (m, estimated vs true structure) and ``reachable_path`` (the share of the planned lines the arm
+reaches from its base).
 
 ## Arguments
 ``subjects``, ``targets`` (a name or names of :data:`~rus_gym.envs.plans.moruss.TARGETS`; default the
@@ -146,6 +149,8 @@ class ForensicTask:
     T_probe_image: NDArray[np.float64]
     pixel: float
     fov_pixels: int
+    fov_lines: NDArray[np.int64]
+    """Per image pixel: its scanline, −1 outside the sector."""
     plans: dict[str, Any] = field(default_factory=dict)
     sims: dict[str, Any] = field(default_factory=dict)
     grids: dict[str, CoverageGrid] = field(default_factory=dict)
@@ -218,15 +223,19 @@ def _probe() -> Any:
     return convex_probe(radius=PROBE_SHAPES["convex"].radius, out_size=128)
 
 
-def _fov_pixels(probe: Any) -> int:
-    """Pixels of the scan-converted image inside the convex sector."""
+def _fov_lines(probe: Any) -> NDArray[np.int64]:
+    """Per pixel of the scan-converted image: the scanline it lies on (nearest by angle), −1 outside the convex
+    sector."""
     n = probe.out_size
     rows, cols = np.meshgrid(np.arange(n, dtype=np.float64), np.arange(n, dtype=np.float64), indexing="ij")
     x, z = probe.pixel_to_probe(rows.ravel(), cols.ravel())
     r = np.hypot(x, z + probe.radius)
     ang = np.arctan2(x, z + probe.radius)
     inside = (r >= probe.radius) & (r <= probe.radius + probe.depth) & (np.abs(ang) <= probe.sector / 2)
-    return max(int(inside.sum()), 1)
+    line_ang = np.arctan2(probe.directions[:, 0], probe.directions[:, 2])
+    k = np.clip(np.searchsorted(line_ang, ang), 1, len(line_ang) - 1)
+    k -= (ang - line_ang[k - 1]) < (line_ang[k] - ang)
+    return np.where(inside, k, -1).reshape(n, n).astype(np.int64)
 
 
 class ForensicEnv(RusEnv):
@@ -249,6 +258,9 @@ class ForensicEnv(RusEnv):
     key_metrics: ClassVar[tuple[Metric, ...]] = (
         Metric("mean_final_coverage", "target coverage C_i", "", "higher",
                "share of the true target's voxels imaged by the end of the scan (MORUSS Table 3)"),
+        Metric("mean_final_fov_coverage", "C_i (paper)", "", "higher",
+               "share of the true target's voxels inside the coupled field of view of the scan (MORUSS's C_i: the "
+               "imaged region, without attenuation or shadows)"),
         Metric("mean_image_quality", "visible field of view", "", "higher", "share of the sector visible"),
         Metric("force_rmse", "force error", "N", "lower", "RMS of f − 2.5 N on the path's lines"),
         Metric("mean_esf", "ESF", "", "lower", "ROI encompassment of the true target (≤ 1: enclosed; Table 2)"),
@@ -326,7 +338,8 @@ class ForensicEnv(RusEnv):
         T_pi = np.eye(4)
         T_pi[:3, :3] = np.stack([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], axis=1)
         T_pi[:3, 3] = [x0 + 0.5 * px, 0.0, z0 + 0.5 * px]
-        task = ForensicTask(subject_id, scene, self.registration, T_pi, px, _fov_pixels(probe))
+        lines = _fov_lines(probe)
+        task = ForensicTask(subject_id, scene, self.registration, T_pi, px, max(int((lines >= 0).sum()), 1), lines)
         for t in self.targets:  # plan every target now: a subject whose pipeline fails is skipped as a whole
             task.plan(t)
         return task
@@ -395,6 +408,8 @@ class ForensicEnv(RusEnv):
         self._law_depth = 0.0
         self._filled = np.zeros(self._grid.shape, bool)
         self._n_filled = 0
+        self._filled_fov = np.zeros(self._grid.shape, bool)
+        self._n_fov = 0
         self._n_target = max(int(self._grid.target.sum()), 1)
         self._frames: list[NDArray[np.uint8]] = []
         self._poses: list[NDArray[np.float64]] = []
@@ -438,6 +453,7 @@ class ForensicEnv(RusEnv):
         self._column_coupling = reading.coupling.reshape(N_COLUMN_BINS, -1).mean(axis=1)
         self._quality = float(np.count_nonzero(fr.visible)) / task.fov_pixels
         self._new = self._mark_coverage(T_body_probe)
+        self._n_filled += self._new
         # the estimated target centroid (registered atlas) in the probe frame
         d = T_world_probe[:3, :3].T @ (self._plan.centroid - T_world_probe[:3, 3])
         dist = float(np.linalg.norm(d))
@@ -454,11 +470,22 @@ class ForensicEnv(RusEnv):
             self._law_depth *= 0.8
 
     def _mark_coverage(self, T_body_probe: NDArray[np.float64]) -> int:
-        """Mark the true target's voxels this frame images (coupled, unshadowed); returns how many are new."""
+        """Mark the true target's voxels this frame images — visible (coupled, above the noise floor, unshadowed),
+        and, for the paper's C_i, inside the field of view of the coupled scanlines; returns how many visible
+        ones are new."""
         g = self._grid
         fr = self._frame
-        seen = fr.visible & g.lut[fr.labels]
-        r, c = np.nonzero(seen)
+        target = g.lut[fr.labels]
+        lines = self.task.fov_lines
+        coupled = np.append(self._reading.coupling > 0.0, False)  # index −1: outside the sector
+        self._n_fov += self._mark(target & coupled[lines], T_body_probe, self._filled_fov)
+        return self._mark(fr.visible & target, T_body_probe, self._filled)
+
+    def _mark(self, pixels: NDArray[np.bool_], T_body_probe: NDArray[np.float64], filled_grid: NDArray[np.bool_]
+              ) -> int:
+        """Mark the target voxels under ``pixels`` in ``filled_grid``; returns how many were new."""
+        g = self._grid
+        r, c = np.nonzero(pixels)
         if r.size == 0:
             return 0
         T = T_body_probe @ self.task.T_probe_image
@@ -470,10 +497,9 @@ class ForensicEnv(RusEnv):
         if idx.size == 0:
             return 0
         flat = np.asarray(np.ravel_multi_index(tuple(idx.T), g.shape))
-        filled = self._filled.reshape(-1)
+        filled = filled_grid.reshape(-1)
         new = np.unique(flat[~filled[flat] & g.target.reshape(-1)[flat]])
         filled[new] = True
-        self._n_filled += int(new.size)
         return int(new.size)
 
     def _coverage_fraction(self) -> float:
@@ -503,7 +529,8 @@ class ForensicEnv(RusEnv):
         return info
 
     def _end_info(self) -> dict[str, Any]:
-        return {"final_coverage": self._coverage_fraction(), "esf": float(self._plan.esf),
+        return {"final_coverage": self._coverage_fraction(), "final_fov_coverage": self._n_fov / self._n_target,
+                "esf": float(self._plan.esf),
                 "atlas_assd": float(self._plan.assd), "reachable_path": self._reach_share}
 
     def _info(self) -> dict[str, Any]:

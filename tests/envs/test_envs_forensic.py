@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 
 from policies.baselines import make_baseline
 from rus_gym.anatomy import subject_ids
+from rus_gym.envs.base import ActionMode
 from rus_gym.envs.forensic import ForensicEnv
 from rus_gym.errors import DegenerateInputError, UnknownNameError
 from rus_gym.pipeline import forensic_metrics as fm
@@ -22,6 +23,9 @@ TARGET = "liver"  # the paper's hardest target (Table 3); an episode runs in a f
 
 def _run(env, policy_name, seed=0):
     obs, info0 = env.reset(seed=seed)
+    u = env.unwrapped
+    info0 = {**info0, "goal": u.goal_pose, "base": u.base_pose, "q_base": u.task.scene.q[:3].copy(),
+             "b_star": u.task.plan(u.target).b_star.copy(), "base_joints": u._base_joints(u.base_pose)}
     policy = make_baseline(policy_name, env, seed=seed)
     infos, rewards = [], []
     done = False
@@ -54,15 +58,15 @@ def fixed():
 
 
 def test_reset_drives_the_base_near_b_star(moruss):
-    env, (info0, _, _, _) = moruss
-    goal, base = env.goal_pose, env.base_pose
-    np.testing.assert_allclose(goal, env.task.plan(TARGET).b_star)
+    _, (info0, _, _, _) = moruss
+    goal, base = info0["goal"], info0["base"]
+    np.testing.assert_allclose(goal, info0["b_star"])
     # the navigator's 5 mm tolerance plus the drawn 5 mm (σ) localisation error per axis, 1° in yaw
     assert np.hypot(*(base[:2] - goal[:2])) < 0.03
     assert abs((base[2] - goal[2] + np.pi) % (2 * np.pi) - np.pi) < np.deg2rad(5)
     assert info0["base_error"] == pytest.approx(np.hypot(*(base[:2] - goal[:2])))
     # the robot's base stands where the episode says it does
-    np.testing.assert_allclose(env.task.scene.q[:3], env._base_joints(base), atol=2e-3)
+    np.testing.assert_allclose(info0["q_base"], info0["base_joints"], atol=2e-3)
 
 
 def test_coverage_rises_along_the_moruss_scan_and_the_terms_sum_to_the_reward(moruss):
@@ -70,6 +74,8 @@ def test_coverage_rises_along_the_moruss_scan_and_the_terms_sum_to_the_reward(mo
     cov = np.array([i["coverage"] for i in infos])
     assert np.all(np.diff(cov) >= 0)
     assert cov[-1] > 0.2 and infos[-1]["final_coverage"] == pytest.approx(cov[-1])
+    # the paper's C_i (target voxels in the coupled field of view) holds every visibly imaged voxel
+    assert infos[-1]["final_fov_coverage"] >= cov[-1]
     for info, r in zip(infos, rewards):
         terms = {k: v for k, v in info.items() if k.startswith("reward_")}
         assert set(terms) == {"reward_coverage", "reward_quality", "reward_force", "reward_action"}
@@ -90,9 +96,9 @@ def test_lifting_between_lines_does_not_end_the_episode(moruss):
 
 
 def test_fixed_left_and_right_change_the_base_pose_and_the_coverage(fixed, moruss):
-    envL, (_, infL, _, _) = fixed["fixed_left"]
-    envR, (_, infR, _, _) = fixed["fixed_right"]
-    gL, gR = envL.goal_pose, envR.goal_pose
+    envL, (i0L, infL, _, _) = fixed["fixed_left"]
+    envR, (i0R, infR, _, _) = fixed["fixed_right"]
+    gL, gR = i0L["goal"], i0R["goal"]
     T = envL.task.scene.T_world_body
     xL, xR = ((g[:2] - T[:2, 3]) @ T[:2, 0] for g in (gL, gR))
     assert xL > 0.3 and xR < -0.3  # the subject's left is body +x
@@ -105,17 +111,17 @@ def test_fixed_left_and_right_change_the_base_pose_and_the_coverage(fixed, morus
     assert max(infL[-1]["final_coverage"], infR[-1]["final_coverage"]) < moruss[1][1][-1]["final_coverage"]
 
 
-def test_absolute_mode_replaces_the_law_and_residual_adds_to_it():
+def test_absolute_mode_replaces_the_law_and_residual_adds_to_it(moruss):
+    env = moruss[0]  # its task is built; switching the mode between episodes avoids building another
     depth = {}
-    for mode in ("residual", "absolute"):
-        env = ForensicEnv(subjects=[SUBJECT], targets=(TARGET,), obs_mode="features", action_mode=mode,
-                          base_error_mm=0.0, base_yaw_error_deg=0.0)
+    for mode in (ActionMode.RESIDUAL, ActionMode.ABSOLUTE):
+        env.action_mode = mode
         env.reset(seed=1)
         for _ in range(15):
             law = env._law_depth  # the law's offset the step is commanded with
             _, _, _, _, info = env.step(np.zeros(3))
-        depth[mode] = (info["depth_offset"], law)
-        env.close()
+        depth[mode.value] = (info["depth_offset"], law)
+    env.action_mode = ActionMode.RESIDUAL
     assert depth["absolute"][0] == 0.0  # a zero action commands no offset without the law
     assert depth["residual"][0] != 0.0
     assert depth["residual"][0] == pytest.approx(depth["residual"][1], abs=1e-15)  # the law's offset, added
