@@ -35,7 +35,9 @@ def ray_local():
 
 
 def _without_time(doc: dict[str, Any]) -> str:
-    return json.dumps({k: v for k, v in doc.items() if k != "created_utc"}, sort_keys=True)
+    """The document without its timing field, and without the git state (commit, dirty): the shared tree may
+    change between the two runs of a test (the backends record the same state of one tree)."""
+    return json.dumps({k: v for k, v in doc.items() if k not in ("created_utc", "commit", "dirty")}, sort_keys=True)
 
 
 @pytest.mark.ray
