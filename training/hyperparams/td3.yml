@@ -47,3 +47,11 @@ RusCardiac-v0: &rus_scan   # shared by the suite's probe-scanning envs (same 3-D
 # Huang's sweep: the same action and observation modes as RusCardiac-v0; episodes are one sweep (~700 steps)
 RusSweep3D-v0:
   <<: *rus_scan
+
+# RusForensic-v0 and RusMuscle-v0: the same 3-D probe action and observation modes as RusCardiac-v0; the
+# shared scanning defaults (not tuned for these tasks yet)
+RusForensic-v0:
+  <<: *rus_scan
+
+RusMuscle-v0:
+  <<: *rus_scan
