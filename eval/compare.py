@@ -10,7 +10,7 @@ Usage::
 ``--backend ray`` runs the episodes as Ray tasks on ``--workers`` worker processes (one env each, one
 torch/BLAS thread; :mod:`eval.ray_backend`), on a running cluster with ``--address`` (``auto`` or
 ``HOST:PORT``), and writes the same results.json as the local backend (byte for byte apart from
-``created_utc``). Ray is the optional extra ``pip install -e .[distributed]``; without it the option
+``created_utc``; and ``commit``/``dirty`` record the tree as it is when each run ends). Ray is the optional extra ``pip install -e .[distributed]``; without it the option
 fails with that message.
 
 From Python: :func:`run_compare` (same arguments; returns the path of ``report.html``) or
