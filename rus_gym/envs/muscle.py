@@ -3,10 +3,11 @@ hybrid PI force control, segments every frame, reconstructs the muscles and bone
 
 ## Description
 A Franka Panda under Cartesian impedance control (section II-E: ``τ_d = τ_task + τ_nullspace + τ_coriolis``,
-:class:`rus_gym.world.CartesianImpedanceController`, evaluated at every 1/510 s physics step of the world — the
-real Franka runs it at 1 kHz) carries the 12 MHz, 38 mm linear probe (6 cm depth, TGC;
-:func:`rus_gym.ultrasound.linear_probe`) along ARUS's trajectory (II-D, :mod:`rus_gym.envs.plans.arus`: one RGB-D
-capture, RANSAC table plane, fiducial ROI, mesh, poses 0.5 mm apart normal to the surface) over
+:class:`rus_gym.world.CartesianImpedanceController`, evaluated in compiled code at every 1/1020 s physics step of
+the world, :mod:`rus_gym.world.torque` — the real Franka runs it at 1 kHz) carries the 12 MHz, 38 mm linear probe
+(6 cm depth, TGC; :func:`rus_gym.ultrasound.linear_probe`) along ARUS's trajectory (II-D,
+:mod:`rus_gym.envs.plans.arus`: one RGB-D capture, RANSAC table plane, fiducial ROI, mesh, poses 0.5 mm apart normal
+to the surface) over
 
 * the left forearm of a virtual subject: the targets are the ulna and radius (one class) and the four extensors
   of Table II (extensor carpi ulnaris, digiti minimi, digitorum, carpi radialis brevis);
@@ -98,6 +99,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -109,7 +111,7 @@ from rus_gym.envs.sensing import ProbeReading
 from rus_gym.errors import check_choice
 
 __all__ = ["FEATURES", "PHANTOM_SUBJECTS", "SEGMENTATIONS", "VISUAL_SERVOING", "MuscleEnv",
-           "label_noise_segmentation"]
+           "label_noise_labels", "label_noise_segmentation"]
 
 VISUAL_SERVOING = ("none", "local", "global", "both")
 """Table I's four configurations."""
@@ -168,41 +170,184 @@ def label_noise_segmentation(classes: NDArray[np.uint8], visible: NDArray[np.boo
     the background, unless that would take more than half of it), dilated (the 4-neighbours of its pixels taken
     from the background or an eroded class) or kept, 1/3 each per frame; classes left with under 4 pixels
     dropped. Returns ``(labels uint8 (H, W), prob float32 (C, H, W))``, the probabilities the 5 × 5 box-smoothed
-    one-hot of the labels."""
+    one-hot of the labels (the image's edge reflected)."""
     import cv2
 
-    pred = np.where(visible, classes, 0).astype(np.uint8)
-    draw = rng.integers(0, 3, n_classes)
-    draw[0] = 0
-    erode, dilate = draw == 1, draw == 2
-    p = np.pad(pred, 1, mode="edge")
-    nbrs = (p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:])
-    out = pred.copy()
-    if erode.any():
-        edge = (nbrs[0] != pred) | (nbrs[1] != pred) | (nbrs[2] != pred) | (nbrs[3] != pred)
-        out[edge & np.take(erode, pred)] = 0
-        # a thin region (a bone's top echo) is not wiped out: where erosion would take more than half a
-        # class, the class keeps its shape
-        before = np.bincount(pred.ravel(), minlength=n_classes)
-        after = np.bincount(out.ravel(), minlength=n_classes)
-        keep = erode & (2 * after < before)
-        if keep.any():
-            erode = erode & ~keep
-            out = np.where(np.take(keep, pred), pred, out)
-    if dilate.any():
-        free = (out == 0) | np.take(erode, out)
-        for nb in nbrs:
-            take = free & np.take(dilate, nb) & (nb != out)
-            out = np.where(take, nb, out)
-            free &= ~take
-    counts = np.bincount(out.ravel(), minlength=n_classes)
-    small = (counts < 4) & (counts > 0)
-    small[0] = False
-    if small.any():
-        out[np.take(small, out)] = 0
+    out = label_noise_labels(classes, visible, n_classes, rng)
     onehot = np.eye(n_classes, dtype=np.float32)[out]
     prob = cv2.blur(onehot, (5, 5)).reshape(*out.shape, n_classes)
     return out, np.ascontiguousarray(prob.transpose(2, 0, 1))
+
+
+def label_noise_labels(classes: NDArray[np.uint8], visible: NDArray[np.bool_], n_classes: int,
+                       rng: np.random.Generator) -> NDArray[np.uint8]:
+    """The labels of :func:`label_noise_segmentation` alone (one compiled pass; the same draws of ``rng``)."""
+    draw = rng.integers(0, 3, n_classes)
+    draw[0] = 0
+    return _label_noise(np.ascontiguousarray(classes, dtype=np.uint8), np.ascontiguousarray(visible, dtype=np.bool_),
+                        draw.astype(np.int64))
+
+
+@numba.njit(cache=True)
+def _label_noise(classes: NDArray[np.uint8], visible: NDArray[np.bool_], draw: NDArray[np.int64]) -> NDArray[np.uint8]:
+    """:func:`label_noise_labels` for the per-class draws ``draw`` (0 keep, 1 erode, 2 dilate); neighbours beyond
+    the image's edge are the edge pixel itself."""
+    H, W = classes.shape
+    C = draw.shape[0]
+    pred = np.empty((H, W), np.uint8)
+    for r in range(H):
+        for c in range(W):
+            pred[r, c] = classes[r, c] if visible[r, c] else 0
+    erode = draw == 1
+    dilate = draw == 2
+    out = pred.copy()
+    if erode.any():
+        before = np.zeros(C, np.int64)
+        after = np.zeros(C, np.int64)
+        for r in range(H):
+            for c in range(W):
+                k = pred[r, c]
+                before[k] += 1
+                if erode[k] and (pred[max(r - 1, 0), c] != k or pred[min(r + 1, H - 1), c] != k
+                                 or pred[r, max(c - 1, 0)] != k or pred[r, min(c + 1, W - 1)] != k):
+                    out[r, c] = 0
+                after[out[r, c]] += 1
+        keep = erode & (2 * after < before)
+        if keep.any():
+            erode = erode & ~keep
+            for r in range(H):
+                for c in range(W):
+                    if keep[pred[r, c]]:
+                        out[r, c] = pred[r, c]
+    if dilate.any():
+        for r in range(H):
+            for c in range(W):
+                o = out[r, c]
+                if o != 0 and not erode[o]:
+                    continue
+                for nb in (pred[max(r - 1, 0), c], pred[min(r + 1, H - 1), c], pred[r, max(c - 1, 0)],
+                           pred[r, min(c + 1, W - 1)]):
+                    if dilate[nb] and nb != o:
+                        out[r, c] = nb
+                        break
+    counts = np.zeros(C, np.int64)
+    for r in range(H):
+        for c in range(W):
+            counts[out[r, c]] += 1
+    small = (counts < 4) & (counts > 0)
+    small[0] = False
+    if small.any():
+        for r in range(H):
+            for c in range(W):
+                if small[out[r, c]]:
+                    out[r, c] = 0
+    return out
+
+
+@numba.njit(cache=True)
+def _reflect101(i: int, n: int) -> int:
+    if i < 0:
+        return -i
+    if i >= n:
+        return 2 * n - 2 - i
+    return i
+
+
+@numba.njit(cache=True)
+def _frame_stats(lab: NDArray[np.uint8], truth: NDArray[np.uint8], C: int
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """Per class: pixel count, the sum over its pixels of the top probability of the 5 × 5 box-smoothed one-hot
+    (:func:`label_noise_segmentation`'s probabilities, edge reflected as cv2's default), and the C × C confusion
+    counts (segmented × true class) — one pass over the frame."""
+    H, W = lab.shape
+    counts = np.zeros(C, np.int64)
+    sums = np.zeros(C, np.int64)
+    confusion = np.zeros((C, C), np.int64)
+    hs = np.zeros((H, W, C), np.int16)  # 5-wide horizontal counts per class
+    for r in range(H):
+        for c in range(W):
+            for dc in range(-2, 3):
+                hs[r, c, lab[r, _reflect101(c + dc, W)]] += 1
+    # vertical 5-row sums, slid down the image: the window of row r is that of r − 1 less row refl(r − 3) plus
+    # row refl(r + 2) (as multisets of rows, also at the reflected edges)
+    V = np.zeros((W, C), np.int16)
+    for dr in range(-2, 3):
+        rr = _reflect101(dr, H)
+        for c in range(W):
+            for k in range(C):
+                V[c, k] += hs[rr, c, k]
+    for r in range(H):
+        if r > 0:
+            ra, rb = _reflect101(r + 2, H), _reflect101(r - 3, H)
+            for c in range(W):
+                for k in range(C):
+                    V[c, k] += hs[ra, c, k] - hs[rb, c, k]
+        for c in range(W):
+            best = 0
+            for k in range(C):
+                if V[c, k] > best:
+                    best = V[c, k]
+            k = lab[r, c]
+            counts[k] += 1
+            sums[k] += best
+            confusion[k, truth[r, c]] += 1
+    return counts.astype(np.float64), sums / 25.0, confusion
+
+
+@numba.njit(cache=True)
+def _frame_voxels(lab: NDArray[np.uint8], truth: NDArray[np.uint8], invalid: NDArray[np.bool_], T: NDArray[np.float64],
+                  px: float, origin: NDArray[np.float64], shape: NDArray[np.int64], target_class: NDArray[np.uint8],
+                  filled: NDArray[np.bool_]) -> tuple[NDArray[np.float64], NDArray[np.uint8], NDArray[np.int64],
+                                                      NDArray[np.uint8], int]:
+    """Eq. 3 for one recorded frame in one pass over its segmented pixels (row-major): each pixel ``(r, c)`` at
+    ``T·(c·px, r·px, 0)`` (``T`` the body pose of the image frame) and its 1 mm voxel. Returns the outline pixels'
+    points and classes (:func:`rus_gym.pipeline.muscle_metrics.class_outlines` with ``invalid``), the flat voxel
+    and class of every pixel inside the grid, and the number of target voxels segmented correctly for the first
+    time (set in ``filled``)."""
+    H, W = lab.shape
+    n = 0
+    for r in range(H):
+        for c in range(W):
+            if lab[r, c] > 0:
+                n += 1
+    pts = np.empty((n, 3))
+    cls_pts = np.empty(n, np.uint8)
+    flat = np.empty(n, np.int64)
+    cls_ok = np.empty(n, np.uint8)
+    n_pts = 0
+    n_ok = 0
+    n_new = 0
+    sx, sy, sz = shape[0], shape[1], shape[2]
+    for r in range(H):
+        for c in range(W):
+            k = lab[r, c]
+            if k == 0:
+                continue
+            u, v = c * px, r * px
+            p0 = (T[0, 0] * u + T[0, 1] * v) + T[0, 3]
+            p1 = (T[1, 0] * u + T[1, 1] * v) + T[1, 3]
+            p2 = (T[2, 0] * u + T[2, 1] * v) + T[2, 3]
+            i0 = np.int64(np.floor((p0 - origin[0]) / VOXEL + 0.5))
+            i1 = np.int64(np.floor((p1 - origin[1]) / VOXEL + 0.5))
+            i2 = np.int64(np.floor((p2 - origin[2]) / VOXEL + 0.5))
+            if 0 <= i0 < sx and 0 <= i1 < sy and 0 <= i2 < sz:
+                f = (i0 * sy + i1) * sz + i2
+                flat[n_ok] = f
+                cls_ok[n_ok] = k
+                n_ok += 1
+                if truth[r, c] == k and target_class[f] == k and not filled[f]:
+                    filled[f] = True
+                    n_new += 1
+            ru, rd, cl, cr = max(r - 1, 0), min(r + 1, H - 1), max(c - 1, 0), min(c + 1, W - 1)
+            if lab[ru, c] == k and lab[rd, c] == k and lab[r, cl] == k and lab[r, cr] == k:
+                continue
+            if (invalid[r, c] or (r > 0 and invalid[r - 1, c]) or (r < H - 1 and invalid[r + 1, c])
+                    or (c > 0 and invalid[r, c - 1]) or (c < W - 1 and invalid[r, c + 1])):
+                continue
+            pts[n_pts, 0], pts[n_pts, 1], pts[n_pts, 2] = p0, p1, p2
+            cls_pts[n_pts] = k
+            n_pts += 1
+    return pts[:n_pts], cls_pts[:n_pts], flat[:n_ok], cls_ok[:n_ok], n_new
 
 
 @dataclass
@@ -541,24 +686,23 @@ class MuscleEnv(RusEnv):
         return True
 
     # --- sensing, segmentation, reconstruction ---------------------------------------------------------
-    def _segment(self, frame: Any) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.uint8]]:
-        """(segmentation, probabilities, truth) of a frame, as class-index images."""
+    def _segment(self, frame: Any) -> tuple[NDArray[np.uint8], NDArray[np.float32] | None, NDArray[np.uint8]]:
+        """(segmentation, probabilities, truth) of a frame, as class-index images; the noise model's probabilities
+        are not formed (:func:`_frame_stats` takes their top value from the labels), None."""
         task: MuscleTask = self.task
         truth = task.class_lut[frame.labels]
         if task.segmenter is None:
-            lab, prob = label_noise_segmentation(truth, frame.visible, self._n_classes, self._seg_rng)
-        else:
-            import torch
+            return label_noise_labels(truth, frame.visible, self._n_classes, self._seg_rng), None, truth
+        import torch
 
-            # one intra-op thread, as the step's BLAS (an env step is one core's work; more threads only contend)
-            n = torch.get_num_threads()
-            torch.set_num_threads(1)
-            try:
-                lab64, prob = task.segmenter.predict(frame.bmode)
-            finally:
-                torch.set_num_threads(n)
-            lab = lab64.astype(np.uint8)
-        return lab, prob, truth
+        # one intra-op thread, as the step's BLAS (an env step is one core's work; more threads only contend)
+        n = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            lab64, prob = task.segmenter.predict(frame.bmode)
+        finally:
+            torch.set_num_threads(n)
+        return lab64.astype(np.uint8), prob, truth
 
     def _sense(self, record: bool) -> None:
         task: MuscleTask = self.task
@@ -568,19 +712,26 @@ class MuscleEnv(RusEnv):
         self._frame = fr = task.sim.render(T_body_probe, reading.coupling, force=reading.force, t=sc.time)
         lab, prob, truth = self._segment(fr)
         C = self._n_classes
-        flat_lab = lab.ravel()
-        counts = np.bincount(flat_lab, minlength=C)[:C].astype(np.float64)
-        # confidence: the top class probability, averaged over the pixels segmented as each class
-        sums = np.bincount(flat_lab, weights=prob.reshape(C, -1).max(axis=0), minlength=C)[:C]
+        counts: NDArray[np.float64]
+        sums: NDArray[np.float64]
+        conf_m: NDArray[np.int64]
+        if prob is None:
+            counts, sums, conf_m = _frame_stats(lab, truth, C)
+        else:
+            flat_lab = lab.ravel()
+            counts = np.bincount(flat_lab, minlength=C)[:C].astype(np.float64)
+            # confidence: the top class probability, averaged over the pixels segmented as each class
+            sums = np.bincount(flat_lab, weights=prob.reshape(C, -1).max(axis=0), minlength=C)[:C].astype(np.float64)
+            conf_m = np.bincount(flat_lab.astype(np.int64) * C + truth.ravel(),
+                                 minlength=C * C)[: C * C].reshape(C, C).astype(np.int64)
         conf = np.zeros(N_CLASS_SLOTS)
         area = np.zeros(N_CLASS_SLOTS)
         on = counts[1:] > 0
         conf[: C - 1] = np.where(on, sums[1:] / np.maximum(counts[1:], 1.0), 0.0)
-        area[: C - 1] = counts[1:] / flat_lab.size
+        area[: C - 1] = counts[1:] / lab.size
         self._seg_conf, self._seg_area = conf, area
         mean_conf = float(conf[: C - 1][on].mean()) if on.any() else 0.0
         # Dice per class from one confusion count (rus_gym.pipeline.muscle_metrics.dice_per_class)
-        conf_m = np.bincount(flat_lab.astype(np.int64) * C + truth.ravel(), minlength=C * C)[: C * C].reshape(C, C)
         denom = conf_m.sum(axis=1)[1:] + conf_m.sum(axis=0)[1:]
         present = denom > 0
         self._dice = float(np.mean(2.0 * np.diag(conf_m)[1:][present] / denom[present])) if present.any() else 0.0
@@ -595,31 +746,18 @@ class MuscleEnv(RusEnv):
         """A recorded frame: the target voxels it segments correctly for the first time (coverage), and Eq. 3 for
         its class outlines (surface points) and regions (occupancy), kept until the local servo accepts the frame
         (at once without it)."""
-        from rus_gym.pipeline.muscle_metrics import class_outlines
-
         task: MuscleTask = self.task
         k = self._frame_index
         self._frame_index += 1
         self._frame_s[k] = float(self._s_main[self._pose_index()])
-        r, c = np.nonzero(lab)
-        cls = lab[r, c]
         T = T_body_probe @ task.T_probe_image
-        px = task.pixel
-        p = (T[:3, 0] * (c * px)[:, None] + T[:3, 1] * (r * px)[:, None]) + T[:3, 3]
-        idx = np.floor((p - task.grid_origin) / VOXEL + 0.5).astype(np.int64)
-        ok = np.all((idx >= 0) & (idx < np.array(task.grid_shape)), axis=1)
-        flat = np.ravel_multi_index(tuple(idx[ok].T), task.grid_shape) if ok.any() else np.zeros(0, np.int64)
-        cls_ok = cls[ok]
-        good = truth[r[ok], c[ok]] == cls_ok
-        fv = flat[good]
-        hit = (task.target_class[fv] == cls_ok[good]) & ~self._filled[fv]
-        new = np.unique(fv[hit])
-        self._filled[new] = True
-        self._n_filled += int(new.size)
-        self._new = int(new.size)
         invalid = task.invalid_fov | (self._frame.coupling[np.maximum(task.col_line, 0)] < 0.5)[None, :]
-        outline = class_outlines(lab, invalid)[r, c]
-        self._pending[k] = (p[outline], cls[outline], flat, cls_ok)
+        pts, cls_pts, flat, cls_ok, n_new = _frame_voxels(lab, truth, invalid, T, task.pixel, task.grid_origin,
+                                                          np.array(task.grid_shape, np.int64), task.target_class,
+                                                          self._filled)
+        self._n_filled += n_new
+        self._new = n_new
+        self._pending[k] = (pts, cls_pts, flat, cls_ok)
         if self._local is None:
             self._accept(k)
             return
@@ -674,8 +812,7 @@ class MuscleEnv(RusEnv):
         T_plan = self._follower.pose()
         p_plan = T_plan[:3, 3].copy()
         sc = task.scene
-        sc.set_probe_target(self._cmd.pose(T_plan, self._d0), max_iter=1)
-        sc.step_control_period()
+        self._loop.run(sc, self._cmd.pose(T_plan, self._d0))  # the impedance set-point for the period
         self._steps += 1
         record = bool(self._record[self._pose_index()])
         self._sense(record=record)
