@@ -140,3 +140,23 @@ def cardiac_reset_new_subject_s() -> Result:
 
 
 assert {_CARDIAC, _SWEEP} <= {s["id"] for s in rus_gym.ENVIRONMENTS}
+
+
+_MUSCLE = "RusMuscle-v0"
+
+
+@register(f"env.{_MUSCLE}.steps_per_s", unit="1/s")
+def muscle_steps_per_s() -> Result:
+    """RusMuscle-v0 steps per second (see :func:`_rate`: image observations, the default ``label_noise``
+    segmentation, the Panda's torque law at 1020 Hz); target ≥ 500 (issue #17). ``cpu_steps_per_s``: the same
+    steps per CPU second of the process (what one unshared core gives)."""
+    env = gym.make(_MUSCLE, subjects=[_subject()], obs_mode="image")
+    _steps_per_s(env, 50)
+    rates, cpu = [], []
+    for _ in range(5):
+        c0 = time.process_time()
+        rates.append(_steps_per_s(env, 300))
+        cpu.append(300 / (time.process_time() - c0))
+    env.close()
+    return Result(float(np.median(rates)), extra={"min": float(np.min(rates)), "max": float(np.max(rates)),
+                                                  "cpu_steps_per_s": float(np.median(cpu))})

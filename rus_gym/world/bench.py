@@ -5,6 +5,8 @@
   physics steps at 510 Hz with the tissue contact and respiration. Target ≤ 0.5 ms (issue 5).
 * ``world.control_period_linear_ms`` — the same with the linear probe (three contact segments, edge sensors).
 * ``world.control_period_panda_ms`` — the Panda (ARUS) scene: the impedance law runs at every physics step.
+* ``world.panda_torque_period_ms`` — one 30 Hz period of the Panda with the torque law: 34 steps at 1020 Hz, the
+  law compiled (:mod:`rus_gym.world.torque`), against the law in Python per step in the same run (issue #17).
 * ``world.rgbd_capture_s`` — one 640 × 480 Kinect capture (depth + colour, noise) of the scene.
 """
 
@@ -113,3 +115,70 @@ def rgbd_capture_s() -> Result:
     rng = np.random.default_rng(0)
     t = median_time(lambda: cam.capture(scene, None, rng), warmup=1, repeat=3)
     return Result(t, extra={"subject": source, "pixels": cam.K.width * cam.K.height})
+
+
+def _python_torque_period(scene: Scene) -> None:
+    """Reference for ``world.panda_torque_period_ms``: the same period with the law in Python, as the world ran
+    it before the compiled loop (pinocchio FK/Jacobian/Coriolis and numpy per physics step, then ``mj_step``)."""
+    import mujoco
+
+    scene._update_surface()
+    m, d = scene.model, scene.data
+    ctrl = scene._impedance
+    assert ctrl is not None and scene._T_target is not None
+    lim = m.actuator_ctrlrange
+    qadr, vadr = scene._qadr, scene._vadr
+    for _ in range(scene.n_substeps):
+        tau = ctrl.torque(d.qpos[qadr], d.qvel[vadr], scene._T_target)
+        d.ctrl[:] = np.clip(tau, lim[:, 0], lim[:, 1])
+        mujoco.mj_step(m, d)
+
+
+@register("world.panda_torque_period_ms", unit="ms")
+def panda_torque_period_ms() -> Result:
+    """One 30 Hz control period of the Panda with the torque law (ARUS II-E): the probe's impedance set-point on
+    a sweep in skin contact (no IK), 34 MuJoCo steps at 1020 Hz with the law at every step in compiled code
+    (:mod:`rus_gym.world.torque`). Reference: the same period with the law in Python at every step."""
+    from rus_gym.bench import Reference
+
+    hm, source = _heightmap()
+    scene = build_scene(hm, robot="panda", probe="linear", respiration_amplitude=0.0)
+    targets = _sweep(scene)
+    for _ in range(40):
+        scene.set_probe_target(targets[0])
+        scene.step_control_period()
+    state = {"k": 0, "dir": 1}
+
+    def target() -> np.ndarray:
+        k = state["k"]
+        if not 0 < k + state["dir"] < len(targets) - 1:
+            state["dir"] = -state["dir"]
+        state["k"] = k + state["dir"]
+        return targets[k]
+
+    def compiled() -> None:
+        scene.set_probe_target(target())
+        scene.step_control_period()
+
+    def python() -> None:
+        scene.set_probe_target(target())
+        _python_torque_period(scene)
+
+    t = median_time(compiled, warmup=50, repeat=9, number=100)
+    force = scene.contact_force_normal()
+    c0 = time.process_time()
+    for _ in range(300):
+        compiled()
+    cpu_ms = (time.process_time() - c0) / 300 * 1e3
+    t_py = median_time(python, warmup=5, repeat=5, number=20)
+    return Result(
+        t * 1e3,
+        reference=Reference("law in Python per step (pinocchio + numpy)", t_py * 1e3, "ms"),
+        extra={
+            "cpu_ms": round(cpu_ms, 4),
+            "subject": source,
+            "substeps": scene.n_substeps,
+            "physics_hz": round(1.0 / scene.model.opt.timestep, 1),
+            "contact_force_N": round(force, 2),
+        },
+    )
