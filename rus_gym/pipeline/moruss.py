@@ -1,9 +1,9 @@
 """MORUSS planning (Grube et al. 2026, 002_0b90136ebd219552.txt): exploration, atlas registration, ASSD, and
 the configuration-space analysis re-exported from :mod:`rus_gym.pipeline.csa`.
 
-**Exploration (§II-C-1).** :func:`explore_body` captures RGB-D views of the body on the couch with the arm's
-camera (the Azure Kinect preset) and fuses them in the world frame; :func:`segment_body` does the rest on any
-N×3 cloud with z up (a user's own scan too):
+**Exploration (§II-C-1).** :func:`explore_body` captures RGB-D views of the body on the couch with the robot's
+camera (the Azure Kinect preset, NFOV 2×2 binned) and fuses them in the world frame; :func:`segment_body`
+does the rest on any N×3 cloud with z up (a user's own scan too):
 
 1. voxel grid (5 mm);
 2. the couch as a ground-parallel plane by RANSAC (open3d ``segment_plane``, 1 cm, on a 2 cm copy, then
