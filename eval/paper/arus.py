@@ -19,6 +19,11 @@ position RMSE (3.35, 3.10, 3.28, 3.25 mm), reconstruction RMSE (1.22, 1.20, 1.20
 0.7183–0.7264 N, sd 0.7121–0.7174 N): our rows use the range's midpoint. Findings: the best VS configuration's
 reconstruction-RMSE gain over none (paper 0.02 mm) holds at ≤ 0.1 mm; the shortest VS run's time over the
 no-VS run's (paper 394 / 295 = 1.34) holds at ≥ 1.05 (a visual servo that re-scans anything costs time).
+The episodes' segmentation (``--arus-segmentation``): ``auto`` (the default) runs the env with the shipped
+U-Net where the phantom has weights — the paper's pipeline segments every frame with its U-Net and the servos
+judge those segmentations — and with the env's label-noise model otherwise; the label-noise frames are so
+consistent from one to the next (one-pixel erosion or dilation, the force in [1, 5] N throughout) that neither
+servo finds anything to re-scan, so the time finding cannot hold with them. The rows name the segmentation used.
 
 **Simple-phantom figures (III-A 1.1, 1.4, 2.1; Fig. 11–13)** from the ``hybrid_pi`` episode: reconstruction
 RMSE / mean / sd (1.22 / 0.94 / 0.77 mm), position tracking RMSE (5.67 mm), force RMSE / mean / sd / MRE
@@ -49,9 +54,9 @@ simulator's default (image plane 0.3 mm sd from the sphere centre, exact robot p
 and our reading of the paper's conditions (plane 2 mm sd from the centre: a sweep of hundreds of frames over the
 sphere; flange positions 1 mm sd: the arm's absolute accuracy, not calibrated in the paper — about the paper's).
 
-``--arus-quick`` (tests): probe speed 20 mm/s instead of 5 mm/s, 1 × 4 segmentation frames per task, 16 sphere
-frames, 12 board views, no realistic-phantom episode. The report (``results.json``, ``results.md``, the PNG) is
-computed whole, then each file is written atomically.
+``--arus-quick`` (tests): probe speed 20 mm/s instead of 5 mm/s, label-noise segmentation, 1 × 4
+segmentation frames per task, 16 sphere frames, 12 board views, no realistic-phantom episode. The report
+(``results.json``, ``results.md``, the PNG) is computed whole, then each file is written atomically.
 """
 
 from __future__ import annotations
@@ -78,8 +83,10 @@ __all__ = [
     "PAPER_SIMPLE",
     "PAPER_TABLE_I",
     "PAPER_US_CALIBRATION",
+    "SEGMENTATION_CHOICES",
     "US_NOISE_LEVELS",
     "add_arguments",
+    "episode_segmentation",
     "handeye_rows",
     "marker_error_mm",
     "run",
@@ -130,6 +137,8 @@ MARKER_DISTANCE: Final = 0.4
 MARKER_BOUND_MM: Final = 2.0
 ROBOT_NOISE: Final = (0.1, 0.01)
 """Hand-eye views: flange pose noise (mm, deg), 1σ per axis."""
+SEGMENTATION_CHOICES: Final = ("auto", "unet", "label_noise")
+"""``--arus-segmentation``: the episodes' segmentation (:func:`episode_segmentation`)."""
 HEAT_MAP: Final = "fig12_force_heat_map.png"
 QUICK_SPEED: Final = 0.02
 TOL_ABS, TOL_FORCE_MEAN, TOL_SEG = 0.5, 0.2, 0.15
@@ -150,6 +159,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     g.add_argument("--arus-sphere-frames", type=int, default=None, help="sphere-phantom frames (default 60)")
     g.add_argument("--arus-handeye-views", type=int, default=None, help="chessboard views (default 20)")
     g.add_argument("--arus-pixel-noise", type=float, default=0.2, help="chessboard corner noise (px)")
+    g.add_argument("--arus-segmentation", default=None,
+                   help="the episodes' segmentation: auto (the shipped U-Net where the phantom has weights, else the "
+                        "label-noise model; the default), unet or label_noise (the default with --arus-quick)")
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -157,14 +169,16 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 # ------------------------------------------------------------------------------------------------------
 
 
-def _episode(baseline: str, subjects: str, seed: int, speed: float, heat_map: bool = False) -> dict[str, Any]:
-    """One episode of ``baseline`` on ``subjects``: its ``final_*`` metrics (m, N, s), steps, wall time and, with
-    ``heat_map``, the Fig. 12 PNG's bytes."""
+def _episode(baseline: str, subjects: str, seed: int, speed: float, heat_map: bool = False,
+             segmentation: str = "label_noise") -> dict[str, Any]:
+    """One episode of ``baseline`` on ``subjects`` with the env's ``segmentation``: its ``final_*`` metrics (m, N,
+    s), steps, wall time and, with ``heat_map``, the Fig. 12 PNG's bytes."""
     import rus_gym  # noqa: F401
     from policies.baselines import make_baseline, make_baseline_env
 
     t0 = time.perf_counter()
-    env = make_baseline_env("RusMuscle-v0", baseline, subjects=subjects, obs_mode="features", scan_speed=speed)
+    env = make_baseline_env("RusMuscle-v0", baseline, subjects=subjects, obs_mode="features", scan_speed=speed,
+                            segmentation=segmentation)
     try:
         obs, _ = env.reset(seed=seed)
         law = make_baseline(baseline, env)
@@ -190,12 +204,13 @@ def _mm(v: float) -> float:
     return v * 1e3
 
 
-def table_i_rows(runs: dict[str, dict[str, Any]]) -> list[Row]:
-    """Table I: per configuration (keys of :data:`CONFIGS`) ours beside the paper's, then the two findings."""
+def table_i_rows(runs: dict[str, dict[str, Any]], segmentation: str = "label_noise") -> list[Row]:
+    """Table I: per configuration (keys of :data:`CONFIGS`) ours beside the paper's, then the two findings;
+    ``segmentation``: the env's, named in the rows."""
     rows: list[Row] = []
     for cfg, run in runs.items():
         f, p = run["final"], PAPER_TABLE_I[cfg]
-        lab = f"Table I, {cfg} VS ({CONFIGS[cfg]})"
+        lab = f"Table I, {cfg} VS ({CONFIGS[cfg]}, {segmentation} segmentation)"
         rows += [
             Row(f"{lab}: position RMSE", _mm(f["final_position_rmse"]), p["position_rmse"], "~", "mm", TOL_ABS),
             Row(f"{lab}: force mean (paper range {PAPER_TABLE_I_FORCE['mean'][0]}-{PAPER_TABLE_I_FORCE['mean'][1]}"
@@ -371,6 +386,20 @@ def us_calibration_rows(n_frames: int, seed: int = 0) -> tuple[list[Row], dict[s
 # ------------------------------------------------------------------------------------------------------
 
 
+def episode_segmentation(choice: str, phantom: str) -> str:
+    """The env's ``segmentation`` for ``phantom`` (``"arus_simple"`` or ``"arus_realistic"``, also its segmentation
+    task's name) under ``choice``: ``"auto"`` is ``"unet"`` when the task's fast weights are shipped, else
+    ``"label_noise"``; ``"unet"`` without shipped weights raises :class:`FileNotFoundError` naming them."""
+    from rus_gym.segmentation.segmenter import shipped_weights
+
+    check_choice("arus-segmentation", choice, SEGMENTATION_CHOICES)
+    have = shipped_weights(phantom, "fast").is_file()
+    if choice == "unet" and not have:
+        raise FileNotFoundError(f"--arus-segmentation=unet: no shipped fast weights for {phantom!r} "
+                                f"({shipped_weights(phantom, 'fast')}); allowed: auto or label_noise")
+    return "unet" if choice == "unet" or (choice == "auto" and have) else "label_noise"
+
+
 def _positive_int(name: str, v: Any) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
         raise ValueError(f"{name}={v!r}; allowed: an integer >= 1")
@@ -398,14 +427,19 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     if not (math.isfinite(pixel_noise) and pixel_noise >= 0):
         raise ValueError(f"--arus-pixel-noise={pixel_noise!r}; allowed: a noise >= 0 px")
     weights = _weights_arg(list(getattr(args, "arus_weights", []) or []))
+    seg_choice = getattr(args, "arus_segmentation", None) or ("label_noise" if quick else "auto")
+    seg = {ph: episode_segmentation(seg_choice, ph) for ph in ("arus_simple", "arus_realistic")}
 
-    runs = {cfg: _episode(b, "arus_simple", seed, speed, heat_map=cfg == "none") for cfg, b in CONFIGS.items()}
-    rows = table_i_rows(runs)
-    rows += phantom_rows(runs["none"]["final"], PAPER_SIMPLE, "simple phantom (III-A, hybrid_pi)")
+    runs = {cfg: _episode(b, "arus_simple", seed, speed, cfg == "none", seg["arus_simple"])
+            for cfg, b in CONFIGS.items()}
+    rows = table_i_rows(runs, seg["arus_simple"])
+    rows += phantom_rows(runs["none"]["final"], PAPER_SIMPLE,
+                         f"simple phantom (III-A, hybrid_pi, {seg['arus_simple']} segmentation)")
     diag: dict[str, Any] = {"table_i": {c: {k: v for k, v in r.items() if k != "heat_map"} for c, r in runs.items()}}
     if not quick:
-        real = _episode("hybrid_pi", "arus_realistic", seed, speed)
-        rows += phantom_rows(real["final"], PAPER_REALISTIC, "realistic phantom (III-B, hybrid_pi)")
+        real = _episode("hybrid_pi", "arus_realistic", seed, speed, segmentation=seg["arus_realistic"])
+        rows += phantom_rows(real["final"], PAPER_REALISTIC,
+                             f"realistic phantom (III-B, hybrid_pi, {seg['arus_realistic']} segmentation)")
         diag["realistic"] = {k: v for k, v in real.items() if k != "heat_map"}
     diag["segmentation"] = {}
     for task in PAPER_SEGMENTATION:
@@ -418,7 +452,8 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     rows += r
     diag["wall_time_s"] = time.perf_counter() - t0
     png = runs["none"]["heat_map"]
-    setup = {"quick": quick, "seed": seed, "scan_speed": speed, "seg_sources": n_src, "seg_frames": n_per,
+    setup = {"quick": quick, "seed": seed, "scan_speed": speed, "segmentation_choice": seg_choice,
+             "episode_segmentation": seg, "seg_sources": n_src, "seg_frames": n_per,
              "sphere_frames": n_sphere, "handeye_views": n_views, "pixel_noise_px": pixel_noise,
              "robot_noise_mm_deg": list(ROBOT_NOISE), "us_noise_levels_mm": {k: list(v) for k, v in
                                                                               US_NOISE_LEVELS.items()},
@@ -426,7 +461,7 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
              "tolerances": {"absolute": TOL_ABS, "force_mean": TOL_FORCE_MEAN, "segmentation": TOL_SEG}}
     notes = "\n\n".join([
         f"RusMuscle-v0 on the simple phantom `arus_simple`, one episode per Table I configuration (reset seed {seed}, "
-        f"probe speed {speed * 1e3:g} mm/s, segmentation by the env's label-noise model)"
+        f"probe speed {speed * 1e3:g} mm/s, the env's `{seg['arus_simple']}` segmentation)"
         f"{'; quick run' if quick else ''}. Fig. 12 heat map of the `hybrid_pi` episode: `{HEAT_MAP}`.",
         "Tolerances: `~` rows within 50 % of the paper (mean force 20 %, Dice/IoU 15 %); finding rows carry their "
         "bound in the paper column and the paper's own figure in the metric.",

@@ -17,6 +17,7 @@ from eval.paper.arus import (
     PAPER_TABLE_I,
     ROBOT_NOISE,
     _weights_arg,
+    episode_segmentation,
     marker_error_mm,
     segmentation_rows,
 )
@@ -53,8 +54,8 @@ def test_schema_and_heat_map(quick):
     # Table I: six figures per configuration, then the two findings
     for cfg in CONFIGS:
         assert sum(r["metric"].startswith(f"Table I, {cfg} VS") for r in doc["rows"]) == 6
-    assert _row(doc, "Table I, both VS (hybrid_pi_both): execution time")["paper"] == PAPER_TABLE_I["both"][
-        "execution_time"]
+    t = _row(doc, "Table I, both VS (hybrid_pi_both, label_noise segmentation): execution time")
+    assert t["paper"] == PAPER_TABLE_I["both"]["execution_time"]
     assert len([r for r in doc["rows"] if r["metric"].startswith("Table I finding")]) == 2
     png = (out / HEAT_MAP).read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
@@ -69,12 +70,14 @@ def test_rows_match_the_episodes(quick):
     for cfg in CONFIGS:
         f = d[cfg]["final"]
         assert d[cfg]["steps"] > 50 and not d[cfg]["terminated"]
-        mean = _row(doc, f"Table I, {cfg} VS ({CONFIGS[cfg]}): force mean")
+        mean = _row(doc, f"Table I, {cfg} VS ({CONFIGS[cfg]}, label_noise segmentation): force mean")
         assert mean["ours"] == pytest.approx(f["final_force_mean"])
-        pos = _row(doc, f"Table I, {cfg} VS ({CONFIGS[cfg]}): position RMSE")
+        pos = _row(doc, f"Table I, {cfg} VS ({CONFIGS[cfg]}, label_noise segmentation): position RMSE")
         assert pos["ours"] == pytest.approx(f["final_position_rmse"] * 1e3) and pos["unit"] == "mm"
     # the law holds f_dz = 3 N on the simple phantom
-    assert _row(doc, "simple phantom (III-A, hybrid_pi): force mean")["ours"] == pytest.approx(3.0, abs=0.3)
+    assert doc["setup"]["episode_segmentation"] == {"arus_simple": "label_noise", "arus_realistic": "label_noise"}
+    f_mean = _row(doc, "simple phantom (III-A, hybrid_pi, label_noise segmentation): force mean")
+    assert f_mean["ours"] == pytest.approx(3.0, abs=0.3)
     gain = _row(doc, "Table I finding, VS does not improve")
     rec = [d[c]["final"]["final_reconstruction_rmse"] for c in CONFIGS]
     assert gain["ours"] == pytest.approx((rec[0] - min(rec[1:])) * 1e3)
@@ -124,6 +127,20 @@ def test_missing_weights_give_rows_without_values(monkeypatch, tmp_path):
     for r in rows:
         j = r.as_json()
         assert j["ours"] is None and j["holds"] is False and "not measured: no weights" in j["metric"]
+
+
+def test_episode_segmentation(monkeypatch, tmp_path):
+    import rus_gym.segmentation.segmenter as segmenter
+
+    assert episode_segmentation("label_noise", "arus_simple") == "label_noise"
+    monkeypatch.setattr(segmenter, "WEIGHTS_DIR", tmp_path)
+    assert episode_segmentation("auto", "arus_realistic") == "label_noise"
+    with pytest.raises(FileNotFoundError, match="arus_realistic"):
+        episode_segmentation("unet", "arus_realistic")
+    (tmp_path / "arus_realistic_fast.pt").write_bytes(b"x")
+    assert episode_segmentation("auto", "arus_realistic") == "unet"
+    with pytest.raises(UnknownNameError):
+        episode_segmentation("otsu", "arus_simple")
 
 
 def test_bad_arguments(tmp_path):
