@@ -14,8 +14,13 @@ couch's longitudinal midpoint, III-A) and lands with the platform's localisation
 the path at ``scan_speed`` with the convex abdominal probe (3.5 MHz, 15 cm depth, R = 45 mm, 60°; the
 Cephasonics CPC12835R5P class of the paper) while MORUSS's proportional force law holds 2.5 N (III-B,
 :class:`~rus_gym.control.hybrid_force.PIForceController` ``(f_desired=2.5, k_i=0)``: each control period the
-depth offset moves by ``k_p (2.5 N − f)``, ``k_p = 0.2 mm/N``). Between the path's lines the probe lifts
-20 mm and moves over (no force law there; lost contact does not end the episode). The agent fans the probe in
+depth offset moves by ``k_p (2.5 N − f)``, ``k_p = 0.2 mm/N``). The episode scans the part of the plan the
+arm reaches from the placed base: the plan's lines are followed with IK from the goal base pose, the
+reachable stretches kept and joined by lifts the arm can follow
+(:func:`~rus_gym.envs.plans.moruss.scan_from_base`, once per target and placement; the run-time IK is
+warm-started on that IK branch and solves from the true base). Between stretches the probe lifts straight up
+20 mm and moves over (no force law there, except backing off an unplanned contact; lost contact does not
+end the episode). The agent fans the probe in
 and out of plane and offsets its depth on top of the law (``action_mode="residual"``) or instead of it
 (``"absolute"``) — the paper's outlook (IV-C: "adaptive probe orientation to optimize acoustic windows").
 

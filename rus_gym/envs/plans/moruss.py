@@ -23,8 +23,12 @@ Per target structure ``i`` (:data:`TARGETS`):
    on a 4 mm grid.
 
 Also stored: the ESF of the ROI against the true target (III-A) and the ASSD between the estimated and the true
-structure. Femurs are not among the atlas module's structures; their true points here are the bone voxels of
-the femoral shaft on that side (:func:`true_structure_points`).
+structure.
+
+4. **What a base reaches** (:func:`scan_from_base`, not cached on disk: it depends on the base): the plan's
+   line poses followed with damped least-squares IK from the base (:func:`track_path`, warm-started along the
+   path: one IK branch), the reachable stretches kept in order and joined by lifts the arm can follow, with
+   the arm's configurations along the result for the environment's run-time IK.
 """
 
 from __future__ import annotations
