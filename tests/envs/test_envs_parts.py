@@ -95,6 +95,44 @@ def test_multi_rate_loop_interpolates_the_joint_target_and_samples_force():
         MultiRateLoop(())
 
 
+def _torso():
+    from rus_gym.anatomy.volume import HeightMap
+
+    x = np.arange(-0.30, 0.30 + 1e-9, 0.005)
+    y = np.arange(-0.80, 0.10 + 1e-9, 0.005)
+    X, Y = np.meshgrid(x, y)
+    u = 1.0 - (np.abs(X / 0.17) ** 2.5 + np.abs((Y + 0.30) / 0.38) ** 4)
+    z = np.where(u > 0, 0.20 * np.clip(u, 0.0, 1.0) ** (1 / 2.5), 0.0)
+    return HeightMap(z=z, x0=float(x[0]), y0=float(y[0]), dx=0.005, dy=0.005)
+
+
+def test_multi_rate_loop_keeps_the_panda_under_cartesian_impedance():
+    """Through MultiRateLoop the Panda's probe target stays the impedance set-point (a joint target would switch
+    the law off): 10 mm into the skin, tissue and the 800 N/m Cartesian spring share the offset as series
+    springs (a joint servo, far stiffer, would press the probe in almost all the way)."""
+    from rus_gym.world import build_scene
+
+    scene = build_scene(_torso(), robot="panda", probe="phased", respiration_amplitude=0.0)
+    assert scene.torque_controlled and scene.n_substeps == 34
+    p, _ = scene.skin_surface(0.02, -0.2)
+    T = scene.T_world_body @ transform(np.diag([1.0, -1.0, -1.0]), p - np.array([0.0, 0.0, 0.010]))
+    loop = MultiRateLoop()
+    assert loop.chunks_for(34) == (6, 6, 6, 6, 6, 4) and loop.chunks_for(17) == loop.chunks
+    samples = []
+    for _ in range(60):
+        samples.clear()
+        loop.run(scene, T, lambda f, dt: samples.append((f, dt)))
+    assert len(samples) == 6 and sum(dt for _, dt in samples) == pytest.approx(1 / 30)
+    gap = -float(np.mean(scene.face_gap(32)))
+    k_cart, k_tissue = 800.0, scene.tissue_stiffness
+    assert gap == pytest.approx(0.010 * k_cart / (k_cart + k_tissue), rel=0.25)
+    assert samples[-1][0] == pytest.approx(k_tissue * gap, rel=0.15)
+    # without force samples the period is one compiled call; the set-point still holds
+    loop.run(scene, T)
+    assert -float(np.mean(scene.face_gap(32))) == pytest.approx(gap, rel=0.05)
+    assert scene.warnings() == {}
+
+
 def test_feature_table_builds_the_box_and_clips_the_vector():
     class E:
         a = 0.5
