@@ -24,6 +24,9 @@ U-Net where the phantom has weights — the paper's pipeline segments every fram
 judge those segmentations — and with the env's label-noise model otherwise; the label-noise frames are so
 consistent from one to the next (one-pixel erosion or dilation, the force in [1, 5] N throughout) that neither
 servo finds anything to re-scan, so the time finding cannot hold with them. The rows name the segmentation used.
+When the simple phantom runs without a U-Net and the realistic one with it, the full run adds Table I's two
+findings on ``arus_realistic`` (the four configurations there; a supplement, the paper ran Table I on the
+simple phantom only).
 
 **Simple-phantom figures (III-A 1.1, 1.4, 2.1; Fig. 11–13)** from the ``hybrid_pi`` episode: reconstruction
 RMSE / mean / sd (1.22 / 0.94 / 0.77 mm), position tracking RMSE (5.67 mm), force RMSE / mean / sd / MRE
@@ -204,11 +207,14 @@ def _mm(v: float) -> float:
     return v * 1e3
 
 
-def table_i_rows(runs: dict[str, dict[str, Any]], segmentation: str = "label_noise") -> list[Row]:
+def table_i_rows(runs: dict[str, dict[str, Any]], segmentation: str = "label_noise",
+                 phantom: str = "arus_simple") -> list[Row]:
     """Table I: per configuration (keys of :data:`CONFIGS`) ours beside the paper's, then the two findings;
-    ``segmentation``: the env's, named in the rows."""
+    ``segmentation``: the env's, named in the rows. On another ``phantom`` than the paper's simple one (a
+    supplement), only the findings."""
     rows: list[Row] = []
-    for cfg, run in runs.items():
+    simple = phantom == "arus_simple"
+    for cfg, run in runs.items() if simple else ():
         f, p = run["final"], PAPER_TABLE_I[cfg]
         lab = f"Table I, {cfg} VS ({CONFIGS[cfg]}, {segmentation} segmentation)"
         rows += [
@@ -230,10 +236,11 @@ def table_i_rows(runs: dict[str, dict[str, Any]], segmentation: str = "label_noi
         vs = [runs[c]["final"] for c in ("local", "global", "both") if c in runs]
         gain = _mm(base["final_reconstruction_rmse"] - min(v["final_reconstruction_rmse"] for v in vs))
         ratio = min(v["final_execution_time"] for v in vs) / base["final_execution_time"]
+        lab = f"Table I finding ({segmentation} segmentation" + ("" if simple else f"; supplement on {phantom}") + ")"
         rows += [
-            Row("Table I finding, VS does not improve accuracy: reconstruction RMSE of none - best VS configuration "
+            Row(f"{lab}, VS does not improve accuracy: reconstruction RMSE of none - best VS configuration "
                 "(paper 0.02 mm; holds at <= 0.1 mm)", gain, 0.1, "<=", "mm"),
-            Row("Table I finding, VS costs time: shortest VS execution time / none's (paper 394/295 = 1.34; holds "
+            Row(f"{lab}, VS costs time: shortest VS execution time / none's (paper 394/295 = 1.34; holds "
                 "at >= 1.05)", ratio, 1.05, ">=", ""),
         ]
     return rows
@@ -437,10 +444,17 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
                          f"simple phantom (III-A, hybrid_pi, {seg['arus_simple']} segmentation)")
     diag: dict[str, Any] = {"table_i": {c: {k: v for k, v in r.items() if k != "heat_map"} for c, r in runs.items()}}
     if not quick:
-        real = _episode("hybrid_pi", "arus_realistic", seed, speed, segmentation=seg["arus_realistic"])
-        rows += phantom_rows(real["final"], PAPER_REALISTIC,
+        # the supplement: Table I's findings on the realistic phantom when its U-Net is in the episodes (its
+        # hybrid_pi episode gives III-B's figures too)
+        sup = seg["arus_realistic"] == "unet" and seg["arus_simple"] != "unet"
+        real = {cfg: _episode(b, "arus_realistic", seed, speed, segmentation=seg["arus_realistic"])
+                for cfg, b in (CONFIGS.items() if sup else [("none", "hybrid_pi")])}
+        if sup:
+            rows += table_i_rows(real, seg["arus_realistic"], "arus_realistic")
+            diag["table_i_realistic"] = {c: {k: v for k, v in r.items() if k != "heat_map"} for c, r in real.items()}
+        rows += phantom_rows(real["none"]["final"], PAPER_REALISTIC,
                              f"realistic phantom (III-B, hybrid_pi, {seg['arus_realistic']} segmentation)")
-        diag["realistic"] = {k: v for k, v in real.items() if k != "heat_map"}
+        diag["realistic"] = {k: v for k, v in real["none"].items() if k != "heat_map"}
     diag["segmentation"] = {}
     for task in PAPER_SEGMENTATION:
         r, d = segmentation_rows(task, n_src, n_per, seed, weights.get(task))

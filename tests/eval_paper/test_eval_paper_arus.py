@@ -78,7 +78,7 @@ def test_rows_match_the_episodes(quick):
     assert doc["setup"]["episode_segmentation"] == {"arus_simple": "label_noise", "arus_realistic": "label_noise"}
     f_mean = _row(doc, "simple phantom (III-A, hybrid_pi, label_noise segmentation): force mean")
     assert f_mean["ours"] == pytest.approx(3.0, abs=0.3)
-    gain = _row(doc, "Table I finding, VS does not improve")
+    gain = _row(doc, "Table I finding (label_noise segmentation), VS does not improve")
     rec = [d[c]["final"]["final_reconstruction_rmse"] for c in CONFIGS]
     assert gain["ours"] == pytest.approx((rec[0] - min(rec[1:])) * 1e3)
 
