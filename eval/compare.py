@@ -10,8 +10,8 @@ Usage::
 ``--backend ray`` runs the episodes as Ray tasks on ``--workers`` worker processes (one env each, one
 torch/BLAS thread; :mod:`eval.ray_backend`), on a running cluster with ``--address`` (``auto`` or
 ``HOST:PORT``), and writes the same results.json as the local backend (byte for byte apart from
-``created_utc``; and ``commit``/``dirty`` record the tree as it is when each run ends). Ray is the optional extra ``pip install -e .[distributed]``; without it the option
-fails with that message.
+``created_utc``; and ``commit``/``dirty`` record the tree as it is when each run ends). Ray is the optional
+extra ``pip install -e .[distributed]``; without it the option fails with that message.
 
 From Python: :func:`run_compare` (same arguments; returns the path of ``report.html``) or
 :func:`evaluate` (no files; takes policy objects too, e.g. an agent being trained).
@@ -59,6 +59,7 @@ import argparse
 import contextlib
 import importlib
 import json
+import re
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -130,9 +131,26 @@ def _split_ids(split: str) -> list[int | str] | None:
             continue
         splits = getattr(module, "SPLITS", None)
         if isinstance(splits, Mapping):
-            check_choice("subjects", split, [*map(str, splits), "<id>,<id>,…"])
+            from rus_gym.anatomy.phantoms import PHANTOM_IDS
+
+            check_choice("subjects", split, [*map(str, splits), *PHANTOM_IDS, "<id>,<id>,…", "<id>-<id>"])
             return list(splits[split])
     return None
+
+
+def _explicit_ids(text: str) -> list[int | str] | None:
+    """``"1100-1102,cirs_thyroid_074,-3"`` → ids (ranges expanded, bench phantoms' names → their ids), or None
+    when ``text`` is not such a list (a split name)."""
+    from rus_gym.anatomy.phantoms import PHANTOM_IDS
+    from rus_gym.cli_args import parse_ids
+
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    if not parts or not all(p in PHANTOM_IDS or re.fullmatch(r"-?\d+(--?\d+)?", p) for p in parts):
+        return None
+    out: list[int | str] = []
+    for p in parts:
+        out.extend([PHANTOM_IDS[p]] if p in PHANTOM_IDS else parse_ids(p))
+    return out
 
 
 def resolve_subjects(arg: str, limit: int | None = None) -> list[int | str] | str:
@@ -144,8 +162,9 @@ def resolve_subjects(arg: str, limit: int | None = None) -> list[int | str] | st
     if limit is not None and (int(limit) != limit or limit < 1):
         raise ValueError(f"n_subjects={limit!r} is invalid; allowed: an integer >= 1 or None (all)")
     text = arg.strip()
-    if text and all(p.strip().lstrip("-").isdigit() for p in text.split(",")):
-        return [int(p) for p in text.split(",")]
+    explicit = _explicit_ids(text)
+    if explicit is not None:
+        return explicit
     ids = _split_ids(text)
     if ids is None:
         check_choice("subjects", text, [*SPLIT_NAMES, "<id>,<id>,…"])
@@ -424,7 +443,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated specs: isc_admittance, admittance, none, random, zoo:ALGO, path/to/model.zip",
     )
     p.add_argument(
-        "--subjects", default="test", help="split name (train, val, test) or ids 1,2,3 (default: test)"
+        "--subjects", default="test",
+        help="split name (train, val, test, ood), or ids, ranges and bench phantoms' names: "
+             "1100-1104,cirs_thyroid_074 (default: test)",
     )
     p.add_argument("--n-subjects", type=int, default=None, help="use only the first N subjects of a split")
     p.add_argument("--episodes", type=int, default=1, help="episodes per subject (seeds seed, seed+1, …)")

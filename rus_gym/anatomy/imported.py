@@ -165,12 +165,17 @@ def subject_seed(subject_id: int) -> int:
 
 
 def subject_key(subject_id: int) -> str:
-    """What a subject's body is, for cache keys: the anatomy cache key of a virtual subject, the content digest
-    of an imported one."""
+    """What a subject's body is, for cache keys: the anatomy cache key of a virtual subject or a bench phantom, the
+    content digest of an imported one."""
     if is_imported(subject_id):
         return "imported-" + _REGISTRY[int(subject_id)][1]  # the digest read at registration, not re-read
     from rus_gym.anatomy import draw_params
     from rus_gym.anatomy.cache import cache_key
+    from rus_gym.anatomy.phantoms import PHANTOM_IDS
+
+    for name, pid in PHANTOM_IDS.items():
+        if int(subject_id) == pid:
+            return cache_key("phantom", {"name": name})
 
     return cache_key("human", draw_params(subject_id).as_dict())
 

@@ -32,3 +32,10 @@ def test_a_misspelt_phantom_name_names_the_close_match() -> None:
 def test_an_unknown_negative_id_lists_the_phantom_ids() -> None:
     with pytest.raises(ValueError, match="cirs_thyroid_074=-1"):
         resolve_subjects([-99])
+
+
+def test_each_phantom_has_its_own_cache_key_apart_from_the_virtual_subjects() -> None:
+    from rus_gym.anatomy.imported import subject_key
+
+    keys = {subject_key(pid) for pid in PHANTOM_IDS.values()} | {subject_key(1100)}
+    assert len(keys) == len(PHANTOM_IDS) + 1
