@@ -245,3 +245,21 @@ def test_snr_and_cnr_known_answers():
     assert fm.cnr(img, sig, ~sig) == pytest.approx(15 / np.sqrt(125))
     with pytest.raises(DegenerateInputError):
         fm.snr(np.ones((4, 4)), sig)
+
+
+def test_oracle_registration_plans_on_the_true_structure(moruss):
+    """The ``registration="oracle"`` ablation: the target estimate is the subject's true structure."""
+    from rus_gym.envs.plans.moruss import _world, plan_target, true_structure_points
+
+    env = moruss[0]
+    task = env.task
+    plan = plan_target(task.scene, task.subject, TARGET, "oracle")
+    np.testing.assert_allclose(plan.estimate, _world(task.scene, true_structure_points(task.subject, TARGET)))
+    assert plan.assd == 0.0 and plan.esf < 1.0
+    atlas_plan = task.plan(TARGET)
+    assert atlas_plan.assd > 0.0  # the registered atlas is not the subject
+    # the oracle base stands beside the couch on the target's side, level with the target
+    T = task.scene.T_world_body
+    x = (plan.b_star[:2] - T[:2, 3]) @ T[:2, 0]
+    assert x < -0.3  # the liver lies right of the midline: the right side (body −x)
+    assert plan.b_star[1] == pytest.approx(plan.estimate[:, 1].mean(), abs=1e-9)
