@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rus_gym.control.hybrid_force import VS_FORCE_TOLERANCE_N
 from rus_gym.errors import DegenerateInputError, check_range
 
 __all__ = [
@@ -66,8 +67,8 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-VS_FORCE_TOLERANCE: tuple[float, float] = (1.0, 5.0)
-"""ARUS II-G: the force must lie in f_dz ± 2 N = [1, 5] N."""
+VS_FORCE_TOLERANCE: tuple[float, float] = VS_FORCE_TOLERANCE_N
+"""ARUS II-G: the force must lie in f_dz ± 2 N = [1, 5] N (the one constant of :mod:`.hybrid_force`)."""
 ASD_TOLERANCE = 0.002
 """Largest acceptable average surface distance between I_k and I_{k−1} ∪ I_{k+1} (m; our choice)."""
 GAP_CLOSING_RADIUS = 0.006

@@ -5,7 +5,13 @@ Tang et al. 2024 (cardiac): :mod:`.camera_adjust` (2.2.1), :mod:`.cloud` (2.2.2)
 Huang et al. (3-D sweep): :mod:`.huang` (Kinect deprojection and calibration chain, the R > G > B range, the
 single-sweep rule, poses from triangle normals) and :mod:`.reconstruct` (tracked B-scans → volume, Bezier and
 pixel nearest-neighbour).
-CLI: ``python -m rus_gym.pipeline plan-cardiac …``, ``… isc …`` and ``… reconstruct …``.
+MORUSS (forensic): :mod:`.moruss` (exploration: couch RANSAC, body segmentation and frame; atlas registration;
+ASSD), :mod:`.csa` (UR3 capability map, configuration-space analysis, base-pose LUT), :mod:`.boustrophedon`
+(target ROI on the skin, boustrophedon B-spline path) and :mod:`.forensic_metrics`.
+ARUS (muscle): :mod:`.arus` (hand-eye AX = XB, sphere-phantom US calibration, RANSAC table ROI, N × 7 trajectory)
+and :mod:`.muscle_metrics`. These are imported by module name (``from rus_gym.pipeline import csa``).
+CLI: ``python -m rus_gym.pipeline plan-cardiac …``, ``… isc …``, ``… reconstruct …``, ``… csa …``,
+``… explore …``, ``… handeye …``, ``… us-calib …`` and ``… arus-plan …``.
 """
 
 from rus_gym.pipeline.camera_adjust import (
