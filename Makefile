@@ -9,12 +9,13 @@ PIP := $(PY) -m pip
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: help demo test test-slow bench lint clean-venv sysdeps
+.PHONY: help demo test test-slow test-ray bench lint clean-venv sysdeps
 
 help:
 	@echo "make demo       the main job: the trained agent vs the paper's laws on built-in test subjects"
 	@echo "make test       the test suite (fast; slow and bench markers excluded)"
 	@echo "make test-slow  the slow tests (training, long rollouts)"
+	@echo "make test-ray   installs the optional Ray extra ([distributed]) and runs the Ray and sweep tests"
 	@echo "make bench      the benchmark harness -> bench.json"
 	@echo "make lint       ruff + mypy"
 
@@ -42,6 +43,10 @@ $(VENV)/.installed-dev: pyproject.toml $(VENV)/.torch | sysdeps
 	$(PIP) install -q --disable-pip-version-check -e '.[dev]' 2>&1 | grep -v '^WARNING: Location' || true
 	$(PY) -c 'import rus_gym, open3d, mujoco, pinocchio, stable_baselines3' && touch $@
 
+$(VENV)/.installed-distributed: pyproject.toml $(VENV)/.installed-dev
+	$(PIP) install -q --disable-pip-version-check -e '.[dev,distributed]' 2>&1 | grep -v '^WARNING: Location' || true
+	$(PY) -c 'import ray, optuna' && touch $@
+
 $(VENV)/.installed-bench: pyproject.toml $(VENV)/.installed-dev
 	$(PIP) install -q --disable-pip-version-check -e '.[dev,bench]' 2>&1 | grep -v '^WARNING: Location' || true
 	$(PY) -c 'import pymust' && touch $@
@@ -58,6 +63,11 @@ test: $(VENV)/.installed-dev
 
 test-slow: $(VENV)/.installed-dev
 	$(PY) -m pytest -q -m slow
+
+# The Ray backend's tests (ray.init(num_cpus=2)) and the Optuna sweeps; `make test` skips them without the extra.
+test-ray: $(VENV)/.installed-distributed
+	$(PY) -m pytest -q -m ray
+	$(PY) -m pytest -q tests/training/test_training_sweep.py
 
 bench: $(VENV)/.installed-bench
 	$(PY) -m rus_gym.bench --json bench.json
