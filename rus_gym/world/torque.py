@@ -222,8 +222,7 @@ class TorqueLoop:
                 raise ValueError(f"joint {m.joint(j).name!r} is not an ancestor of the probe body")
         if m.nu != len(jids) or any(int(m.actuator_trnid[i, 0]) != jids[i] for i in range(m.nu)):
             raise ValueError("the torque loop needs one motor per arm joint, in joint order")
-        self.model, self.data = model, data
-        self._m_addr, self._d_addr = int(model._address), int(data._address)
+        self.model, self.data = model, data  # addresses read per call: a pickled copy has its own MjData
         self._qadr = np.array([m.jnt_qposadr[j] for j in jids], dtype=np.int64)
         self._vadr = np.array([m.jnt_dofadr[j] for j in jids], dtype=np.int64)
         self._jids = np.array(jids, dtype=np.int64)
@@ -248,7 +247,7 @@ class TorqueLoop:
         if T_target is not None:
             self._p_d[:] = T_target[:3, 3]
             self._R_d[:] = T_target[:3, :3]
-        run_torque_period(_mj_step1, _mj_step2, self._m_addr, self._d_addr, int(n_steps), cartesian,
+        run_torque_period(_mj_step1, _mj_step2, int(self.model._address), int(d._address), int(n_steps), cartesian,
                           d.qpos, d.qvel, d.ctrl, d.xpos, d.xmat, d.xanchor, d.xaxis, d.qfrc_bias,
                           d.qfrc_gravcomp, self._qadr, self._vadr, self._jids, self._probe_body, self._p_d,
                           self._R_d, self._K, self._D, self._k_null, self._q_null,

@@ -109,3 +109,53 @@ def test_set_base_target_is_only_for_the_mobile_robot() -> None:
         cached_scene("ur5", "phased").set_base_target([0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="pose"):
         cached_scene("ur3_mobile", "linear").set_base_target([0.0, 0.0])
+
+
+def test_compiled_impedance_law_equals_the_python_controller() -> None:
+    """rus_gym.world.torque.impedance_torque (MuJoCo's axes/anchors for J) is the controller's τ_d."""
+    import mujoco
+
+    from rus_gym.world.torque import impedance_torque
+
+    scene = cached_scene("panda", "phased")
+    ctrl = CartesianImpedanceController(scene.kin, nullspace_stiffness=10.0)
+    m, d = scene.model, scene.data
+    rng = np.random.default_rng(3)
+    jids = np.array([m.joint(n).id for n in scene.kin.joint_names()])
+    for _ in range(5):
+        q = scene.q_home + rng.normal(0.0, 0.2, 7)
+        v = rng.normal(0.0, 0.5, 7)
+        scene.reset(q)
+        d.qvel[:] = v
+        mujoco.mj_forward(m, d)
+        T = scene.T_world_probe()
+        Td = T.copy()
+        Td[:3, 3] += rng.normal(0.0, 0.02, 3)
+        Td[:3, :3] = T[:3, :3] @ rotx(rng.uniform(-0.5, 0.5))
+        cor = scene.kin.coriolis(q, v)
+        out = np.empty(7)
+        impedance_torque(T[:3, 3].copy(), T[:3, :3].copy(), d.xanchor[jids].copy(), d.xaxis[jids].copy(), q, v,
+                         cor, Td[:3, 3].copy(), Td[:3, :3].copy(), np.diag(ctrl.K).copy(), np.diag(ctrl.D).copy(),
+                         ctrl.k_null, ctrl.q_null, out)
+        np.testing.assert_allclose(out, ctrl.torque(q, v, Td), rtol=1e-9, atol=1e-9)
+        # MuJoCo's C(q, q̇) q̇ (bias less gravity compensation) is pinocchio's plus the probe's share
+        mj_cor = d.qfrc_bias[scene._vadr] - d.qfrc_gravcomp[scene._vadr]
+        assert np.abs(mj_cor - cor).max() < 0.3 * np.abs(cor).max() + 1e-3
+    scene.reset()
+
+
+def test_panda_scene_runs_the_torque_law_at_1khz_and_a_pickled_copy_steps_its_own_data() -> None:
+    import pickle
+
+    scene = build_scene(torso_heightmap(), robot="panda", probe="linear", respiration_amplitude=0.0)
+    assert scene.n_substeps == 34 and 1.0 / scene.model.opt.timestep >= 1000.0
+    T1 = scene.T_world_probe()
+    T1[:3, 3] += [0.02, 0.0, 0.01]
+    scene.set_probe_target(T1)
+    clone = pickle.loads(pickle.dumps(scene))
+    q0 = scene.q
+    for _ in range(30):
+        clone.step_control_period()
+    np.testing.assert_array_equal(scene.q, q0)  # the original did not move
+    assert np.linalg.norm(clone.T_world_probe()[:3, 3] - T1[:3, 3]) < 2e-3
+    assert clone.time == pytest.approx(1.0)
