@@ -194,6 +194,10 @@ class CartesianImpedanceController:
 
     Gravity is not in τ_d: the Franka's low-level controller compensates it (the scene gives the robot bodies
     MuJoCo gravity compensation for the same reason). Inertia shaping is absent, as in the paper.
+
+    This class is the reference implementation on pinocchio (and for a real robot's joint interface); the scene
+    runs the same law compiled at every 1020 Hz physics step with MuJoCo's kinematics
+    (:func:`rus_gym.world.torque.impedance_torque`, equal to :meth:`torque` to 1e-9 for the same Coriolis term).
     """
 
     def __init__(
