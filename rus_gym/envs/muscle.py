@@ -263,33 +263,36 @@ def _frame_stats(lab: NDArray[np.uint8], truth: NDArray[np.uint8], C: int
     counts = np.zeros(C, np.int64)
     sums = np.zeros(C, np.int64)
     confusion = np.zeros((C, C), np.int64)
-    hs = np.zeros((H, W, C), np.int16)  # 5-wide horizontal counts per class
-    for r in range(H):
-        for c in range(W):
-            for dc in range(-2, 3):
-                hs[r, c, lab[r, _reflect101(c + dc, W)]] += 1
-    # vertical 5-row sums, slid down the image: the window of row r is that of r − 1 less row refl(r − 3) plus
-    # row refl(r + 2) (as multisets of rows, also at the reflected edges)
-    V = np.zeros((W, C), np.int16)
-    for dr in range(-2, 3):
-        rr = _reflect101(dr, H)
-        for c in range(W):
-            for k in range(C):
-                V[c, k] += hs[rr, c, k]
-    for r in range(H):
-        if r > 0:
-            ra, rb = _reflect101(r + 2, H), _reflect101(r - 3, H)
+    # per class k: 5-wide row counts hs[k], then 5-row sums of those, the top over k — loops along the row
+    # (contiguous, vectorised), the reflected edge columns and rows by index
+    hs = np.empty((C, H, W), np.int16)
+    for k in range(C):
+        for r in range(H):
+            row = lab[r]
+            h = hs[k, r]
+            for c in range(2, W - 2):
+                h[c] = ((row[c - 2] == k) + (row[c - 1] == k) + (row[c] == k) + (row[c + 1] == k)
+                        + (row[c + 2] == k))
             for c in range(W):
-                for k in range(C):
-                    V[c, k] += hs[ra, c, k] - hs[rb, c, k]
+                if 2 <= c < W - 2:
+                    continue
+                t = 0
+                for dc in range(-2, 3):
+                    t += row[_reflect101(c + dc, W)] == k
+                h[c] = t
+    top = np.zeros(W, np.int16)
+    for r in range(H):
+        r0, r1, r3, r4 = _reflect101(r - 2, H), _reflect101(r - 1, H), _reflect101(r + 1, H), _reflect101(r + 2, H)
+        top[:] = 0
+        for k in range(C):
+            a0, a1, a2, a3, a4 = hs[k, r0], hs[k, r1], hs[k, r], hs[k, r3], hs[k, r4]
+            for c in range(W):
+                v = a0[c] + a1[c] + a2[c] + a3[c] + a4[c]
+                top[c] = max(top[c], v)
         for c in range(W):
-            best = 0
-            for k in range(C):
-                if V[c, k] > best:
-                    best = V[c, k]
             k = lab[r, c]
             counts[k] += 1
-            sums[k] += best
+            sums[k] += top[c]
             confusion[k, truth[r, c]] += 1
     return counts.astype(np.float64), sums / 25.0, confusion
 

@@ -206,3 +206,98 @@ def test_composite_frame_layout():
     assert (img[:256, :256] == 100).all()
     strip = img[256:]
     assert (strip[..., 0] > 200).any() and (strip[..., 1] < 50).any()  # the red trace is drawn
+
+
+def _label_noise_reference(classes, visible, n_classes, rng):
+    """The label-noise model in numpy (RusMuscle-v0's first implementation), for the compiled one."""
+    pred = np.where(visible, classes, 0).astype(np.uint8)
+    draw = rng.integers(0, 3, n_classes)
+    draw[0] = 0
+    erode, dilate = draw == 1, draw == 2
+    p = np.pad(pred, 1, mode="edge")
+    nbrs = (p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:])
+    out = pred.copy()
+    if erode.any():
+        edge = (nbrs[0] != pred) | (nbrs[1] != pred) | (nbrs[2] != pred) | (nbrs[3] != pred)
+        out[edge & np.take(erode, pred)] = 0
+        before = np.bincount(pred.ravel(), minlength=n_classes)
+        keep = erode & (2 * np.bincount(out.ravel(), minlength=n_classes) < before)
+        if keep.any():
+            erode = erode & ~keep
+            out = np.where(np.take(keep, pred), pred, out)
+    if dilate.any():
+        free = (out == 0) | np.take(erode, out)
+        for nb in nbrs:
+            take = free & np.take(dilate, nb) & (nb != out)
+            out = np.where(take, nb, out)
+            free &= ~take
+    counts = np.bincount(out.ravel(), minlength=n_classes)
+    small = (counts < 4) & (counts > 0)
+    small[0] = False
+    out[np.take(small, out)] = 0
+    return out
+
+
+def test_muscle_compiled_frame_kernels_equal_the_numpy_model():
+    """RusMuscle-v0's per-frame kernels: the noise model's labels, and the per-class confidence sums (top
+    probability of the 5 × 5 box-smoothed one-hot), counts and confusion of label_noise_segmentation's output."""
+    from rus_gym.envs.muscle import _frame_stats, label_noise_labels, label_noise_segmentation
+
+    g = np.random.default_rng(1)
+    for t in range(40):
+        C = int(g.integers(2, 7))
+        cls = np.kron(g.integers(0, C, (16, 16)).astype(np.uint8), np.ones((8, 8), np.uint8))
+        cls[g.integers(0, 128, 5), :] = g.integers(0, C)  # thin rows (erosion keeps them)
+        cls[g.integers(0, 128, 20), g.integers(0, 128, 20)] = g.integers(0, C, 20)  # specks (dropped)
+        vis = g.random((128, 128)) > 0.05
+        ref = _label_noise_reference(cls, vis, C, np.random.default_rng(t))
+        lab = label_noise_labels(cls, vis, C, np.random.default_rng(t))
+        np.testing.assert_array_equal(lab, ref)
+        lab2, prob = label_noise_segmentation(cls, vis, C, np.random.default_rng(t))
+        np.testing.assert_array_equal(lab2, ref)
+        counts, sums, confusion = _frame_stats(lab, cls, C)
+        np.testing.assert_array_equal(counts, np.bincount(ref.ravel(), minlength=C))
+        np.testing.assert_allclose(sums, np.bincount(ref.ravel(), weights=prob.reshape(C, -1).max(0), minlength=C),
+                                   atol=1e-4)
+        np.testing.assert_array_equal(confusion, np.bincount(ref.ravel().astype(int) * C + cls.ravel(),
+                                                             minlength=C * C).reshape(C, C))
+
+
+def test_muscle_frame_voxels_equal_eq3_with_class_outlines():
+    """RusMuscle-v0's compiled Eq. 3 pass: outline points (class_outlines with the invalid mask), the grid voxels
+    of every segmented pixel, and the target voxels segmented correctly for the first time."""
+    from rus_gym.envs.muscle import VOXEL, _frame_voxels
+    from rus_gym.pipeline.muscle_metrics import class_outlines
+
+    g = np.random.default_rng(0)
+    shape = (60, 70, 80)
+    origin = np.array([-0.03, -0.03, -0.04])
+    px = 3e-4
+    inside = []
+    for _ in range(10):
+        lab = np.kron(g.integers(0, 4, (16, 16)).astype(np.uint8), np.ones((8, 8), np.uint8))
+        truth = np.where(g.random(lab.shape) < 0.1, 0, lab).astype(np.uint8)
+        invalid = g.random(lab.shape) < 0.02
+        T = transform(rotx(g.uniform(-1, 1)), g.uniform(-0.02, 0.02, 3))
+        target = g.integers(0, 4, int(np.prod(shape))).astype(np.uint8)
+        filled0 = g.random(target.shape) < 0.3
+        r, c = np.nonzero(lab)
+        cls = lab[r, c]
+        p = (T[:3, 0] * (c * px)[:, None] + T[:3, 1] * (r * px)[:, None]) + T[:3, 3]
+        idx = np.floor((p - origin) / VOXEL + 0.5).astype(np.int64)
+        ok = np.all((idx >= 0) & (idx < np.array(shape)), axis=1)
+        inside.append(ok.mean())
+        flat = np.ravel_multi_index(tuple(idx[ok].T), shape)
+        good = truth[r[ok], c[ok]] == cls[ok]
+        fv = flat[good]
+        new = np.unique(fv[(target[fv] == cls[ok][good]) & ~filled0[fv]])
+        outline = class_outlines(lab, invalid)[r, c]
+        filled = filled0.copy()
+        pts, cls_pts, flat2, cls_ok, n_new = _frame_voxels(lab, truth, invalid, T, px, origin, np.array(shape),
+                                                           target, filled)
+        np.testing.assert_array_equal(pts, p[outline])
+        np.testing.assert_array_equal(cls_pts, cls[outline])
+        np.testing.assert_array_equal(flat2, flat)
+        np.testing.assert_array_equal(cls_ok, cls[ok])
+        assert n_new == new.size and np.flatnonzero(filled & ~filled0).tolist() == new.tolist()
+    assert min(inside) < 1.0 and max(inside) > 0.0  # frames partly outside the grid, and inside it
