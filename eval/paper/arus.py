@@ -17,8 +17,9 @@ RMSE and execution time from the last step's ``final_*`` metrics. The paper prin
 position RMSE (3.35, 3.10, 3.28, 3.25 mm), reconstruction RMSE (1.22, 1.20, 1.20, 1.21 mm) and time (295, 394,
 425, 549 s) per configuration, and for the force only ranges over the four (mean 2.543–2.654 N, RMSE
 0.7183–0.7264 N, sd 0.7121–0.7174 N): our rows use the range's midpoint. Findings: the best VS configuration's
-reconstruction-RMSE gain over none (paper 0.02 mm) holds at ≤ 0.1 mm; the shortest VS run's time over the
-no-VS run's (paper 394 / 295 = 1.34) holds at ≥ 1.05 (a visual servo that re-scans anything costs time).
+reconstruction-RMSE gain over none, relative to none's (paper 0.02 of 1.22 mm, 1.6 %), holds at ≤ 5 % (relative:
+the phantoms' RMSEs differ by an order of magnitude); the shortest VS run's time over the no-VS run's (paper
+394 / 295 = 1.34) holds at ≥ 1.05 (a visual servo that re-scans anything costs time).
 The episodes' segmentation (``--arus-segmentation``): ``auto`` (the default) runs the env with the shipped
 U-Net where the phantom has weights — the paper's pipeline segments every frame with its U-Net and the servos
 judge those segmentations — and with the env's label-noise model otherwise; the label-noise frames are so
@@ -234,12 +235,12 @@ def table_i_rows(runs: dict[str, dict[str, Any]], segmentation: str = "label_noi
     if "none" in runs and any(c in runs for c in ("local", "global", "both")):
         base = runs["none"]["final"]
         vs = [runs[c]["final"] for c in ("local", "global", "both") if c in runs]
-        gain = _mm(base["final_reconstruction_rmse"] - min(v["final_reconstruction_rmse"] for v in vs))
+        gain = 100.0 * (1.0 - min(v["final_reconstruction_rmse"] for v in vs) / base["final_reconstruction_rmse"])
         ratio = min(v["final_execution_time"] for v in vs) / base["final_execution_time"]
         lab = f"Table I finding ({segmentation} segmentation" + ("" if simple else f"; supplement on {phantom}") + ")"
         rows += [
-            Row(f"{lab}, VS does not improve accuracy: reconstruction RMSE of none - best VS configuration "
-                "(paper 0.02 mm; holds at <= 0.1 mm)", gain, 0.1, "<=", "mm"),
+            Row(f"{lab}, VS does not improve accuracy: reconstruction RMSE gain of the best VS configuration over "
+                "none, % of none's (paper 0.02 mm of 1.22 mm = 1.6 %; holds at <= 5 %)", gain, 5.0, "<=", "%"),
             Row(f"{lab}, VS costs time: shortest VS execution time / none's (paper 394/295 = 1.34; holds "
                 "at >= 1.05)", ratio, 1.05, ">=", ""),
         ]

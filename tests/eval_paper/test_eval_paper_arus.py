@@ -80,7 +80,7 @@ def test_rows_match_the_episodes(quick):
     assert f_mean["ours"] == pytest.approx(3.0, abs=0.3)
     gain = _row(doc, "Table I finding (label_noise segmentation), VS does not improve")
     rec = [d[c]["final"]["final_reconstruction_rmse"] for c in CONFIGS]
-    assert gain["ours"] == pytest.approx((rec[0] - min(rec[1:])) * 1e3)
+    assert gain["ours"] == pytest.approx(100 * (rec[0] - min(rec[1:])) / rec[0]) and gain["unit"] == "%"
 
 
 def test_handeye_row_against_direct_computation(quick):
