@@ -289,26 +289,26 @@ class Scene:
         """
         T = checked_transform(T_world_probe_target, "T_world_probe_target")
         self._T_target = T
-        torque = self._impedance is not None
-        if torque and not ik:
-            return IKResult(self.data.qpos[self._qadr].copy(), False, float("nan"), float("nan"), 0)
-        return self.solve_ik(T, max_iter=max_iter, _checked=True, _apply=not torque)
+        if self._impedance is not None:
+            if not ik:
+                return IKResult(self.data.qpos[self._qadr].copy(), False, float("nan"), float("nan"), 0)
+            return self._solve_ik(T, max_iter)
+        res = self._solve_ik(T, max_iter)
+        self._q_target = res.q
+        self.data.ctrl[:] = res.q
+        return res
 
-    def solve_ik(self, T_world_probe: ArrayLike, *, max_iter: int = 8, _checked: bool = False,
-                 _apply: bool = False) -> IKResult:
+    def solve_ik(self, T_world_probe: ArrayLike, *, max_iter: int = 8) -> IKResult:
         """The joint solution for the probe at ``T_world_probe`` (DLS IK warm-started from the joint target;
         the mobile base held) without moving the robot."""
-        T = T_world_probe if _checked else checked_transform(T_world_probe, "T_world_probe")
+        return self._solve_ik(checked_transform(T_world_probe, "T_world_probe"), max_iter)
+
+    def _solve_ik(self, T: FloatArray, max_iter: int) -> IKResult:
         active = None
         if self.robot.mobile:
             active = np.ones(self._nq, dtype=bool)
             active[:3] = False
-        res = _ik_dls(self.kin, np.asarray(T), self._q_target.copy(), int(max_iter), 1e-4, 1e-3, 1e-2, 0.4,
-                      active)
-        if _apply:
-            self._q_target = res.q
-            self.data.ctrl[:] = res.q
-        return res
+        return _ik_dls(self.kin, T, self._q_target.copy(), int(max_iter), 1e-4, 1e-3, 1e-2, 0.4, active)
 
     def set_joint_target(self, q: ArrayLike) -> None:
         """Joint-space control: the servos track ``q`` (clipped to the joint limits)."""
