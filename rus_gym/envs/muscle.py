@@ -86,7 +86,12 @@ image where the frame is visible (coupled, not shadowed, echo above the noise fl
 (probability 1/3 each per frame), classes under 4 pixels dropped, and the
 confidence the 5 × 5 box-smoothed one-hot of the result. ``"unet"``: the shipped fast U-Net
 (:func:`rus_gym.segmentation.load_segmenter`; shipped for ``forearm`` so far) once per step on one torch thread
-(20 steps/s measured on the shared 2-core machine against about 90 with the noise model).
+(20 steps/s measured on the shared 2-core machine when the noise model gave about 90).
+
+Speed (``python -m rus_gym.bench --only env.RusMuscle-v0``, image observations, noise model): about 515 steps per
+CPU second of one process (330–520 steps/s wall on the shared 2-core machine, where RusCardiac-v0 measured 275–450
+in the same runs). Per step: the ultrasound frame about a third, the Panda's 34 physics steps at 1020 Hz with the
+compiled impedance law about a sixth, the noise model, its statistics and Eq. 3 one compiled pass each.
 
 ## Version History
 * v0: initial release.
@@ -693,7 +698,7 @@ class MuscleEnv(RusEnv):
         """(segmentation, probabilities, truth) of a frame, as class-index images; the noise model's probabilities
         are not formed (:func:`_frame_stats` takes their top value from the labels), None."""
         task: MuscleTask = self.task
-        truth = task.class_lut[frame.labels]
+        truth = np.take(task.class_lut, frame.labels)  # (np.take: 5× the fancy index on uint8 labels)
         if task.segmenter is None:
             return label_noise_labels(truth, frame.visible, self._n_classes, self._seg_rng), None, truth
         import torch
