@@ -270,7 +270,7 @@ def test_shipped_forearm_weights_beat_trivial_baselines(held_out_forearm):
     truth = held_out_forearm.target
     common = np.bincount(truth[truth > 0]).argmax()
     trivial, _ = dice_iou(np.where(held_out_forearm.bmode > 0, common, 0), truth, seg.task.n_classes)
-    # measured on these 12 frames with the shipped weights: bone 0.95, extensors 0.65–0.76, mean 0.75;
+    # measured on these 12 frames with the shipped weights: bone 0.96, extensors 0.63–0.76, mean 0.76;
     # the trivial baseline scores ≤ 0.02 on every foreground class
     assert dice[1] > 0.8, dice  # bone
     assert dice[list(seg.classes).index("extensor_digitorum")] > 0.5, dice
