@@ -30,6 +30,10 @@ ARGS: dict[str, Any] = {"subjects": "7,8,9", "episodes": 2, "seed": 3, "n_resamp
 
 @pytest.fixture(scope="module")
 def ray_local():
+    import ray
+
+    if ray.is_initialized():  # started by an earlier test module without this module's import path
+        ray.shutdown()
     ray = ray_backend.init(num_cpus=2, modules=["eval_toyenvs"])
     yield ray
 
