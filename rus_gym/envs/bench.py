@@ -14,6 +14,8 @@ from rus_gym.bench import Result, median_time, register
 
 _CARDIAC = "RusCardiac-v0"
 _SWEEP = "RusSweep3D-v0"
+_FORENSIC = "RusForensic-v0"
+_MUSCLE = "RusMuscle-v0"
 
 
 def _subject() -> int:
@@ -52,6 +54,12 @@ def cardiac_steps_per_s() -> Result:
 def sweep_steps_per_s() -> Result:
     """RusSweep3D-v0 steps per second (see :func:`_rate`); target ≥ 500 (issue #15)."""
     return _rate(_SWEEP)
+
+
+@register(f"env.{_FORENSIC}.steps_per_s", unit="1/s")
+def forensic_steps_per_s() -> Result:
+    """RusForensic-v0 steps per second (see :func:`_rate`; the episode's target drawn by the reset seed)."""
+    return _rate(_FORENSIC)
 
 
 @register(f"env.{_CARDIAC}.reset_s", unit="s")
@@ -139,10 +147,7 @@ def cardiac_reset_new_subject_s() -> Result:
     )
 
 
-assert {_CARDIAC, _SWEEP} <= {s["id"] for s in rus_gym.ENVIRONMENTS}
-
-
-_MUSCLE = "RusMuscle-v0"
+assert {_CARDIAC, _SWEEP, _FORENSIC, _MUSCLE} <= {s["id"] for s in rus_gym.ENVIRONMENTS}
 
 
 @register(f"env.{_MUSCLE}.steps_per_s", unit="1/s")
