@@ -187,6 +187,47 @@ def _abs_det(M: FloatArray) -> float:
     return abs(d)
 
 
+@numba.njit(cache=True, inline="always")
+def _fk_chain(placements: FloatArray, axes: NDArray[np.int64], M_probe: FloatArray, q: FloatArray, T: FloatArray,
+           U: FloatArray, R: FloatArray, origins: FloatArray, zs: FloatArray, J: FloatArray) -> None:
+    """Forward kinematics of one joint vector ``q``: the probe's transform into ``U`` and its geometric
+    Jacobian (position of the probe origin, then rotation) into ``J``; ``T``, ``R``, ``origins``, ``zs`` are
+    scratch."""
+    nj = q.shape[0]
+    T[:, :] = placements[0]
+    for i in range(nj):
+        if i:
+            _mul4(T, placements[i], U)
+            T[:, :] = U
+        ax = axes[i]
+        for r in range(3):
+            origins[i, r] = T[r, 3]
+            zs[i, r] = T[r, ax]
+        c, s = np.cos(q[i]), np.sin(q[i])
+        R[:, :] = 0.0
+        R[3, 3] = 1.0
+        R[ax, ax] = 1.0
+        ii, jj = (ax + 1) % 3, (ax + 2) % 3
+        R[ii, ii] = c
+        R[jj, jj] = c
+        R[ii, jj] = -s
+        R[jj, ii] = s
+        _mul4(T, R, U)
+        T[:, :] = U
+    _mul4(T, M_probe, U)
+    for i in range(nj):
+        dx = U[0, 3] - origins[i, 0]
+        dy = U[1, 3] - origins[i, 1]
+        dz = U[2, 3] - origins[i, 2]
+        zx, zy, zz = zs[i, 0], zs[i, 1], zs[i, 2]
+        J[0, i] = zy * dz - zz * dy
+        J[1, i] = zz * dx - zx * dz
+        J[2, i] = zx * dy - zy * dx
+        J[3, i] = zx
+        J[4, i] = zy
+        J[5, i] = zz
+
+
 @numba.njit(cache=True)
 def _fk_kernel(
     placements: FloatArray, axes: NDArray[np.int64], M_probe: FloatArray, q: FloatArray
@@ -203,41 +244,10 @@ def _fk_kernel(
     T = np.empty((4, 4))
     U = np.empty((4, 4))
     for k in range(n):
-        T[:, :] = placements[0]
-        for i in range(nj):
-            if i:
-                _mul4(T, placements[i], U)
-                T[:, :] = U
-            ax = axes[i]
-            for r in range(3):
-                origins[i, r] = T[r, 3]
-                zs[i, r] = T[r, ax]
-            c, s = np.cos(q[k, i]), np.sin(q[k, i])
-            R[:, :] = 0.0
-            R[3, 3] = 1.0
-            R[ax, ax] = 1.0
-            ii, jj = (ax + 1) % 3, (ax + 2) % 3
-            R[ii, ii] = c
-            R[jj, jj] = c
-            R[ii, jj] = -s
-            R[jj, ii] = s
-            _mul4(T, R, U)
-            T[:, :] = U
-        _mul4(T, M_probe, U)
+        _fk_chain(placements, axes, M_probe, q[k], T, U, R, origins, zs, J)
         for r in range(3):
             p_out[k, r] = U[r, 3]
             a_out[k, r] = U[r, 2]
-        for i in range(nj):
-            dx = U[0, 3] - origins[i, 0]
-            dy = U[1, 3] - origins[i, 1]
-            dz = U[2, 3] - origins[i, 2]
-            zx, zy, zz = zs[i, 0], zs[i, 1], zs[i, 2]
-            J[0, i] = zy * dz - zz * dy
-            J[1, i] = zz * dx - zx * dz
-            J[2, i] = zx * dy - zy * dx
-            J[3, i] = zx
-            J[4, i] = zy
-            J[5, i] = zz
         for r in range(6):
             for c2 in range(6):
                 acc = 0.0
@@ -512,38 +522,7 @@ def _ik_kernel(
     for k in range(n):
         q = q_out[k]
         for it in range(max_iter + 1):
-            T[:, :] = placements[0]
-            for i in range(nj):
-                if i:
-                    _mul4(T, placements[i], U)
-                    T[:, :] = U
-                ax = axes[i]
-                for r in range(3):
-                    origins[i, r] = T[r, 3]
-                    zs[i, r] = T[r, ax]
-                c, s = np.cos(q[i]), np.sin(q[i])
-                R[:, :] = 0.0
-                R[3, 3] = 1.0
-                R[ax, ax] = 1.0
-                ii, jj = (ax + 1) % 3, (ax + 2) % 3
-                R[ii, ii] = c
-                R[jj, jj] = c
-                R[ii, jj] = -s
-                R[jj, ii] = s
-                _mul4(T, R, U)
-                T[:, :] = U
-            _mul4(T, M_probe, U)
-            for i in range(nj):
-                dx = U[0, 3] - origins[i, 0]
-                dy = U[1, 3] - origins[i, 1]
-                dz = U[2, 3] - origins[i, 2]
-                zx, zy, zz = zs[i, 0], zs[i, 1], zs[i, 2]
-                J[0, i] = zy * dz - zz * dy
-                J[1, i] = zz * dx - zx * dz
-                J[2, i] = zx * dy - zy * dx
-                J[3, i] = zx
-                J[4, i] = zy
-                J[5, i] = zz
+            _fk_chain(placements, axes, M_probe, q, T, U, R, origins, zs, J)
             ax0, ay0, az0 = U[0, 2], U[1, 2], U[2, 2]
             e[0] = p_t[k, 0] - U[0, 3]
             e[1] = p_t[k, 1] - U[1, 3]
