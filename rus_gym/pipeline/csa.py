@@ -228,6 +228,18 @@ def _fk_chain(placements: FloatArray, axes: NDArray[np.int64], M_probe: FloatArr
         J[5, i] = zz
 
 
+@numba.njit(cache=True, inline="always")
+def _gram(J: FloatArray, JJ: FloatArray) -> None:
+    """``JJ = J Jᵀ`` (6 × 6) without allocating."""
+    nj = J.shape[1]
+    for r in range(6):
+        for c2 in range(6):
+            acc = 0.0
+            for i in range(nj):
+                acc += J[r, i] * J[c2, i]
+            JJ[r, c2] = acc
+
+
 @numba.njit(cache=True)
 def _fk_kernel(
     placements: FloatArray, axes: NDArray[np.int64], M_probe: FloatArray, q: FloatArray
@@ -248,12 +260,7 @@ def _fk_kernel(
         for r in range(3):
             p_out[k, r] = U[r, 3]
             a_out[k, r] = U[r, 2]
-        for r in range(6):
-            for c2 in range(6):
-                acc = 0.0
-                for i in range(nj):
-                    acc += J[r, i] * J[c2, i]
-                JJ[r, c2] = acc
+        _gram(J, JJ)
         w_out[k] = np.sqrt(_abs_det(JJ))
     return p_out, a_out, w_out
 
@@ -536,12 +543,7 @@ def _ik_kernel(
             ea = np.sqrt(e[3] ** 2 + e[4] ** 2 + e[5] ** 2)
             if ep < tol_p and ea < tol_a and dot > 0.0:
                 ok[k] = True
-                for r in range(6):
-                    for c2 in range(6):
-                        acc = 0.0
-                        for i in range(nj):
-                            acc += J[r, i] * J[c2, i]
-                        JJ[r, c2] = acc
+                _gram(J, JJ)
                 w_out[k] = np.sqrt(_abs_det(JJ))
                 break
             if it == max_iter:
@@ -549,12 +551,8 @@ def _ik_kernel(
             if dot <= 0.0:  # beam more than 90° off: push along any perpendicular axis
                 e[3] += 0.5 * (ay0 if abs(ax0) < 0.9 else az0)
                 e[4] += 0.5 * (-ax0 if abs(ax0) < 0.9 else 0.0)
+            _gram(J, JJ)
             for r in range(6):
-                for c2 in range(6):
-                    acc = 0.0
-                    for i in range(nj):
-                        acc += J[r, i] * J[c2, i]
-                    JJ[r, c2] = acc
                 JJ[r, r] += 1e-4
             y = np.linalg.solve(JJ, e)
             mx = 0.0
