@@ -12,6 +12,7 @@ PAPERS: Final[dict[str, str]] = {
     "tang2024": "eval.paper.tang2024",
     "huang": "eval.paper.huang",
     "arus": "eval.paper.arus",
+    "moruss": "eval.paper.moruss",
 }
 """Paper name → module implementing it. Other papers add a row here."""
 
