@@ -43,11 +43,14 @@ positioning only), placed in the world frame the robot *believes* (its goal pose
 paper's world-frame error "captures global positioning error"). Consensus: voxel-wise majority vote
 (:func:`~rus_gym.pipeline.forensic_metrics.consensus`); ASSD, HD95, Dice of each against it in the world frame
 and after :func:`icp_align`; SNR and CNR of the B-mode frames (:func:`snr`, :func:`cnr`): signal = the pixels
-whose voxel is in the liver, background = the other coupled pixels of the same frames, pooled per repetition.
+whose voxel is in the liver, background = the other non-zero pixels of the same frames (zero: outside the
+sector or uncoupled), pooled per repetition. An episode that ends early (a force abort, ``terminated``) keeps
+the coverage it reached; the count of such episodes is in the notes and ``diagnostics``.
 
 ``--moruss-quick`` (tests): one subject, the right kidney only (all three placements), the Fig. 4 panel of
-that target, two phantom repetitions at 50 mm/s. The report (``results.json``, ``results.md``, the PNG) is
-computed whole, then each file is written atomically.
+that target from a coarser capability map (2²⁰ configurations instead of 2²³: the map is built once per cache,
+tests start from an empty one), two phantom repetitions at 50 mm/s. The report (``results.json``,
+``results.md``, the PNG) is computed whole, then each file is written atomically.
 """
 
 from __future__ import annotations
@@ -91,6 +94,8 @@ PLACEMENTS: Final = {"fixed_right": "moruss_fixed_right", "fixed_left": "moruss_
 POLICY: Final = {"csa": "moruss", "fixed_left": "fixed_left", "fixed_right": "fixed_right"}
 FIG4: Final = "fig4_floor_map.png"
 QUICK_SPEED: Final = 0.05
+QUICK_SAMPLES: Final = 1 << 20
+"""Capability-map configurations of Fig. 4 with ``--moruss-quick`` (the default map: 2²³)."""
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
@@ -201,6 +206,7 @@ def table_3_rows(runs: dict[str, Any]) -> tuple[list[Row], dict[str, Any]]:
         c = {p: _mean_sd([100.0 * r["final_fov_coverage"] for r in by[p]]) for p in POLICY}
         diag[t] = {p: list(v) for p, v in c.items()}
         diag[t]["reachable_path"] = {p: _mean_sd([r["reachable_path"] for r in by[p]])[0] for p in POLICY}
+        diag[t]["terminated"] = {p: sum(r["terminated"] for r in by[p]) for p in POLICY}
         n = len(by["csa"])
         if t not in PAPER_TABLE_3:
             continue
@@ -219,21 +225,23 @@ def table_3_rows(runs: dict[str, Any]) -> tuple[list[Row], dict[str, Any]]:
     return rows, diag
 
 
-def fig4(targets: list[str]) -> tuple[bytes, list[Row], dict[str, Any]]:
-    """Fig. 4: the CSA floor map ``max_θ C_i`` on the mean atlas per target, as PNG bytes."""
+def fig4(targets: list[str], n_samples: int = 1 << 23) -> tuple[bytes, list[Row], dict[str, Any]]:
+    """Fig. 4: the CSA floor map ``max_θ C_i`` on the mean atlas per target, as PNG bytes; ``n_samples``: the
+    capability map's configurations (:func:`rus_gym.pipeline.csa.capability_map`; its default 2²³)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from rus_gym.anatomy.atlas import atlas
-    from rus_gym.pipeline.csa import csa
+    from rus_gym.pipeline.csa import capability_map, csa
 
     a = atlas()
+    cmap = capability_map(n_samples=n_samples)
     fig, axes = plt.subplots(1, len(targets), figsize=(4.2 * len(targets), 4.0), squeeze=False)
     rows, diag = [], {}
     for ax, t in zip(axes[0], targets):
-        r = csa(a, t)
+        r = csa(a, t, cmap=cmap)
         m = r.floor_map()
         im = ax.imshow(100 * m.T, origin="lower", cmap="viridis", vmin=0, vmax=100,
                        extent=(r.xs[0], r.xs[-1], r.ys[0], r.ys[-1]), aspect="equal")
@@ -366,6 +374,7 @@ def table_4_rows(repeats: int, seed: int, speed: float) -> tuple[list[Row], dict
         diag["liver"]["base_offset_mm"] = [float(np.hypot(*(r["true_pose"][:2] - r["goal_pose"][:2])) * 1e3)
                                            for r in reps]
         diag["liver"]["seg_voxels"] = [int(s.sum()) for s in segs]
+        diag["liver"]["terminated"] = [r["terminated"] for r in reps]
     for name in ("heart", "leg vein"):
         for m, v in PAPER_TABLE_4[name].items():
             rows.append(Row(f"Table 4 {name}: {m} (not run: RusForensic-v0 has no {name} target; its targets are "
@@ -408,13 +417,16 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     runs, failed = simulate(subjects, targets, seed, speed)
     rows2, d2 = table_2_rows(runs)
     rows3, d3 = table_3_rows(runs)
-    png, rows_f, d_f = fig4(targets)
+    png, rows_f, d_f = fig4(targets, QUICK_SAMPLES if quick else 1 << 23)
     rows4, d4 = table_4_rows(repeats, seed, speed)
     ran = [s for s in subjects if s not in failed]
+    aborted = sum(r["terminated"] for by in runs.values() for eps in by.values() for r in eps)
+    n_eps = sum(len(eps) for by in runs.values() for eps in by.values())
     notes = "\n\n".join([
         f"Tables 2-3: RusForensic-v0 on test subjects {ran} (failed: {failed or 'none'}), targets {targets}, "
         f"baselines moruss (b*), fixed_left, fixed_right; atlas registration after the camera's exploration; "
-        f"probe speed {speed * 1e3:.0f} mm/s; reset seeds from {seed}. C_i = the last step's final_fov_coverage.",
+        f"probe speed {speed * 1e3:.0f} mm/s; reset seeds from {seed}. C_i = the last step's final_fov_coverage. "
+        f"Episodes ended early by a force abort: {aborted} of {n_eps} (their C_i is what they reached).",
         f"Fig. 4: `{FIG4}` (CSA floor map max_θ C_i on the mean atlas, b* marked).",
         f"Table 4: {repeats} liver scans of the phantom `moruss_body` from random room starts; segmentation = "
         "true liver voxels in each scan's field of view, placed by the believed base pose; consensus by majority "
