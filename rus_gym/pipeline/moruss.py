@@ -6,13 +6,23 @@ camera (the Azure Kinect preset, NFOV 2×2 binned) and fuses them in the world f
 does the rest on any N×3 cloud with z up (a user's own scan too):
 
 1. voxel grid (5 mm);
-2. the couch as a ground-parallel plane by RANSAC (open3d ``segment_plane``, 1 cm, on a 2 cm copy, then
-   refitted by least squares to the 5 mm points within 1 cm): planes are peeled off one after another;
-   those within 10° of horizontal whose inliers span at least 0.3 m in both in-plane directions
-   (table-sized) and lie flat (inlier RMS distance < 0.4 × the 1 cm threshold: a real plane's inliers
-   scatter by the sensor noise, a slab cut through the curved body fills the band, RMS ≈ 0.58 ×) are
-   candidates, and the couch is the highest candidate with points above it (the floor is lower; a cloud
-   without the floor works too);
+2. the couch as a ground-parallel plane by RANSAC (open3d ``segment_plane``, threshold d = 1 cm, on a 2 cm copy,
+   then refitted by least squares to the 5 mm points within d): planes are peeled off one after another (a
+   horizontal one together with everything within 3 d of it, so a noisy floor goes in one peel, not as a stack of
+   1 cm slices); those within 10° of horizontal whose inliers span at least 0.3 m in both in-plane directions
+   (table-sized), that lie **flat** (:data:`FLATNESS`: the medians of their residuals in 5 cm cells — larger ones
+   in a sparse cloud — have an RMS < 0.25 d: the sensor noise averages out in a cell, a surface's shape does not)
+   and that **support** (:data:`SUPPORT_RATIO`: under the plane's inliers — in the 5 cm cells they occupy — the
+   layer d – 3 d below holds less than 0.5 × the points of the layer 0 – d below) are candidates, and the couch
+   is the highest candidate with points above it (the floor is lower; a cloud without the floor works too). On
+   the simulated Azure Kinect captures of test subjects 1100–1119 the couch gives 0.11 – 0.14 (flatness) and 0.16
+   – 0.24 (support), the floor 0.13 – 0.16 and 0.20 – 0.25; each RANSAC slab cut through the curved body fails
+   one test (0.31 – 0.38, or 0.21 – 0.24 and support 1.5 – 1.9: the body goes on below it). A plane with Gaussian
+   noise σ gives a support ratio of 0.27 at σ = 0.8 d, 0.46 at σ = d; only the side below is used because the
+   body on the couch fills the side above, so neither test depends on how much of the couch the body covers. (The
+   earlier flatness test — the inliers' RMS distance < 0.4 d — sat on the sensor noise: the couch's inliers have
+   an RMS of 0.39 – 0.41 d on these captures, so subjects passed or failed by chance: 6 of test subjects
+   1100–1119, 1101 among them, had no couch.);
 3. body = points 1 cm – 0.6 m above the couch plane inside its footprint (inlier bounding box + 5 cm), DBSCAN
    (eps 3 cm on a 1 cm copy) and the largest cluster;
 4. body frame (the paper's anatomical axes): z = couch normal (up); y = the first principal axis of the body
@@ -108,7 +118,16 @@ FloatArray = NDArray[np.float64]
 HORIZONTAL_TOLERANCE: Final = np.deg2rad(10.0)
 MIN_PLANE_EXTENT: Final = 0.3
 BODY_HEIGHT_RANGE: Final = (0.01, 0.6)
-PLANARITY: Final = 0.4
+SUPPORT_RATIO: Final = 0.5
+"""A candidate plane supports (module docstring, step 2) when the points ``d`` – ``3 d`` below it number less
+than this times the points ``0`` – ``d`` below it, in the cells its inliers occupy."""
+SUPPORT_CELL: Final = 0.05
+"""Cell size (m) of the support test's footprint."""
+FLATNESS: Final = 0.25
+"""A candidate plane lies flat (module docstring, step 2) when its cells' median residuals have an RMS below this
+times the RANSAC threshold."""
+PEEL_BAND: Final = 3.0
+"""A horizontal plane is peeled off with the points within this many RANSAC thresholds of it."""
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -192,11 +211,48 @@ def body_frame(body_points: ArrayLike, couch_plane: ArrayLike) -> FloatArray:
     return T
 
 
+def _cell_key(p: FloatArray, e: FloatArray, cell: float = SUPPORT_CELL) -> NDArray[np.int64]:
+    k = np.floor(p @ e / cell).astype(np.int64) + (1 << 20)  # cells of a ±50 km plane at 5 cm
+    return np.asarray(k[:, 0] << 21 | k[:, 1], dtype=np.int64)
+
+
+def _support_ratio(fine: FloatArray, plane: FloatArray, inliers: FloatArray, distance: float,
+                   e: FloatArray) -> float:
+    """Points ``distance``–``3 distance`` below ``plane`` over points ``0``–``distance`` below it, counted in the
+    :data:`SUPPORT_CELL` cells (in-plane basis ``e``, 3×2) that its ``inliers`` occupy."""
+    r = fine @ plane[:3] + plane[3]
+    near = (r < 0.0) & (r >= -3.0 * distance)
+    rn = r[near][np.isin(_cell_key(fine[near], e), _cell_key(inliers, e))]
+    upper = int((rn >= -distance).sum())
+    return float((rn < -distance).sum()) / max(upper, 1)
+
+
+def _cell_flatness(plane: FloatArray, inliers: FloatArray, distance: float, e: FloatArray) -> float:
+    """RMS over the cells holding ≥ 10 ``inliers`` (weighted by their counts) of the cells' median distances to
+    ``plane``, over ``distance``: the noise averages out in a cell, the surface's shape does not. Cells of
+    :data:`SUPPORT_CELL`, doubled (up to 4×) until at least half the inliers lie in such cells (a sparse
+    cloud)."""
+    r = inliers @ plane[:3] + plane[3]
+    for f in (1, 2, 4):
+        key = _cell_key(inliers, e, SUPPORT_CELL * f)
+        order = np.lexsort((r, key))
+        k, rs = key[order], r[order]
+        starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+        counts = np.diff(np.r_[starts, len(k)])
+        ok = counts >= 10
+        if counts[ok].sum() >= 0.5 * len(r):
+            break
+    if not ok.any():
+        return float("inf")
+    med = 0.5 * (rs[starts + (counts - 1) // 2] + rs[starts + counts // 2])
+    return float(np.sqrt(np.sum(counts[ok] * med[ok] ** 2) / counts[ok].sum()) / distance)
+
+
 def _plane_candidates(
     fine: FloatArray, up: FloatArray, distance: float, max_planes: int, min_points: int, search_voxel: float
 ) -> list[tuple[FloatArray, FloatArray]]:
-    """Horizontal, table-sized, flat planes peeled off by RANSAC on a ``search_voxel`` copy, refitted to the
-    ``fine`` points within ``distance``: (plane (4,), fine inlier points)."""
+    """Horizontal, table-sized planes that support (module docstring, step 2), peeled off by RANSAC on a
+    ``search_voxel`` copy, refitted to the ``fine`` points within ``distance``: (plane (4,), fine inliers)."""
     out: list[tuple[FloatArray, FloatArray]] = []
     rest = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(fine)).voxel_down_sample(search_voxel)
     min_coarse = max(3, int(min_points * len(rest.points) / max(1, len(fine))))
@@ -210,6 +266,7 @@ def _plane_candidates(
         pl /= np.linalg.norm(pl[:3])
         if pl[:3] @ up < 0:
             pl = -pl
+        peel: list[int] | NDArray[np.int64] = inl
         if float(np.arccos(np.clip(pl[:3] @ up, -1.0, 1.0))) <= HORIZONTAL_TOLERANCE:
             pts = fine[np.abs(fine @ pl[:3] + pl[3]) <= distance]
             if len(pts) >= min_points:
@@ -222,12 +279,13 @@ def _plane_candidates(
                 flat = cen - np.outer(cen @ pl[:3], pl[:3])
                 ev = np.linalg.eigh(flat.T @ flat / len(flat))[1][:, 1:]
                 span = np.percentile(flat @ ev, 99, axis=0) - np.percentile(flat @ ev, 1, axis=0)
-                rms = float(np.sqrt(np.mean((pts @ pl[:3] + pl[3]) ** 2)))
-                # a flat surface's inliers scatter by the sensor noise; a slab cut through the curved body
-                # fills the whole ±distance band (RMS ≈ 0.58 distance)
-                if span.min() >= MIN_PLANE_EXTENT and rms < PLANARITY * distance:
+                if (span.min() >= MIN_PLANE_EXTENT and _cell_flatness(pl, pts, distance, ev) < FLATNESS
+                        and _support_ratio(fine, pl, pts, distance, ev) < SUPPORT_RATIO):
                     out.append((pl, pts))
-        rest = rest.select_by_index(inl, invert=True)
+            # the whole noisy layer goes at once (a far floor's noise exceeds the RANSAC threshold)
+            coarse = np.asarray(rest.points)
+            peel = np.flatnonzero(np.abs(coarse @ pl[:3] + pl[3]) <= PEEL_BAND * distance)
+        rest = rest.select_by_index(np.asarray(peel, dtype=np.int64).tolist(), invert=True)
     return out
 
 

@@ -59,6 +59,63 @@ def test_couch_plane_recovered_with_noise():
     assert np.linalg.norm(T[:2, 3]) < 0.05
 
 
+def _wide_body_on_noisy_couch(seed):
+    """Test subject 1101's failure mode (#16): a body covering all but 2 cm of the couch's width and Azure
+    Kinect-like noise — σ 4.5 mm on the couch (0.45 of the 1 cm RANSAC threshold: the couch inliers' RMS
+    exceeds the old flatness limit of 0.4 threshold) and 7 mm on the far floor (peeled as a stack of slices)."""
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform(-1, 1, (12000, 2)) * (0.4, 1.0)
+    free = (uv[:, 0] / 0.38) ** 2 + (uv[:, 1] / 0.85) ** 2 >= 1
+    couch = np.column_stack([uv[free], 0.74 + rng.normal(0, 0.0045, int(free.sum()))])
+    floor = np.column_stack([rng.uniform(-2, 2, (20000, 2)), rng.normal(0, 0.007, 20000)])
+    t = rng.uniform(0, 2 * np.pi, 30000)
+    s = rng.uniform(0, np.pi / 2, 30000)
+    body = np.column_stack([0.38 * np.cos(t) * np.cos(s), 0.85 * np.sin(t) * np.cos(s), 0.22 * np.sin(s)])
+    body[:, 2] *= np.where(body[:, 1] > 0, 1.0, 0.6)  # the torso end is thicker
+    body[:, 2] += 0.74
+    return np.concatenate([couch, floor, body + rng.normal(0, 0.003, body.shape)])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_couch_found_under_a_wide_body_with_sensor_noise(seed):
+    ex = M.segment_body(_wide_body_on_noisy_couch(seed))
+    # the couch, not the floor nor a RANSAC slab through the body's top (z ≈ 0.86, which the support test
+    # rejects: the body goes on below it)
+    assert abs(-ex.couch_plane[3] - 0.74) < 0.003 and ex.couch_plane[2] > 0.9999
+    assert len(ex.body_points) > 20000 and ex.body_points[:, 2].min() > 0.745
+    assert ex.T_world_body[:3, 1] @ [0, 1, 0] > 0.99 and np.linalg.norm(ex.T_world_body[:2, 3]) < 0.02
+
+
+def test_support_test_rejects_a_slab_through_the_body():
+    pts = _wide_body_on_noisy_couch(0)
+    # a slab tangent-ish to the legs' flat top: inliers within 1 cm, the body continuing below it
+    slab = np.array([0.0, 0.0, 1.0, -0.864])
+    fine = pts[pts[:, 2] > 0.5]
+    inl = fine[np.abs(fine @ slab[:3] + slab[3]) <= 0.01]
+    e = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    assert M._support_ratio(fine, slab, inl, 0.01, e) > M.SUPPORT_RATIO
+    couch = np.array([0.0, 0.0, 1.0, -0.74])
+    inl = fine[np.abs(fine @ couch[:3] + couch[3]) <= 0.01]
+    assert M._support_ratio(fine, couch, inl, 0.01, e) < 0.5 * M.SUPPORT_RATIO
+    assert M._cell_flatness(couch, inl, 0.01, e) < M.FLATNESS
+
+
+def test_flatness_of_a_sparse_couch_and_a_tilted_slab():
+    # (the atlas-skin slab 5 cm above the couch that the support test alone lets through is in
+    # test_registration_recovers_a_known_similarity)
+    rng = np.random.default_rng(3)
+    e = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    # a sparse couch (2 cm spacing: 5 cm cells hold ~6 points) is still flat
+    g = np.stack(np.meshgrid(np.arange(-0.4, 0.4, 0.02), np.arange(-1.0, 1.0, 0.02)), -1).reshape(-1, 2)
+    sparse = np.column_stack([g, 0.74 + rng.normal(0, 0.003, len(g))])
+    couch = np.array([0.0, 0.0, 1.0, -0.74])
+    assert M._cell_flatness(couch, sparse, 0.01, e) < 0.5 * M.FLATNESS
+    # the same points under a plane tilted by 1.5°: the cells' medians run across the ±1 cm band
+    tilt = np.array([np.sin(np.deg2rad(1.5)), 0.0, np.cos(np.deg2rad(1.5)), -0.74])
+    inl = sparse[np.abs(sparse @ tilt[:3] + tilt[3]) <= 0.01]
+    assert M._cell_flatness(tilt, inl, 0.01, e) > M.FLATNESS
+
+
 def test_degenerate_clouds_raise():
     rng = np.random.default_rng(1)
     with pytest.raises(DegenerateInputError, match="points"):

@@ -48,7 +48,7 @@ __all__ = ["ABDOMINAL", "BASE_CLEARANCE", "IMAGING_DEPTH", "PLAN_VERSION", "REGI
            "BaseScan", "TargetPlan", "cached_plan", "fixed_base_pose", "oracle_base_pose",
            "plan_target", "scan_from_base", "track_path", "true_structure_points"]
 
-PLAN_VERSION = "moruss-plan-12"
+PLAN_VERSION = "moruss-plan-13"
 """Bump with any change of the planning stage that changes its output."""
 TARGETS = ("liver", "kidney_right", "kidney_left", "femur_right", "femur_left")
 """The paper's simulation targets (III-A)."""
