@@ -172,10 +172,22 @@ def simulate(subjects: list[int], targets: list[str], seed: int, speed: float) -
     return runs, failed
 
 
+def _safe(f: Any, *args: Any, scale: float = 1.0) -> float:
+    """``scale · f(*args)``, or NaN where the input is degenerate (an empty segmentation, a uniform region)."""
+    from rus_gym.errors import DegenerateInputError
+
+    try:
+        return scale * float(f(*args))
+    except DegenerateInputError:
+        return float("nan")
+
+
 def _mean_sd(values: list[float]) -> tuple[float, float]:
-    if not values:
-        return float("nan"), float("nan")
+    """Mean and sd of the finite values (NaN, NaN when none is)."""
     a = np.asarray(values, np.float64)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return float("nan"), float("nan")
     return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
 
 
@@ -294,8 +306,8 @@ def _phantom_repetition(seed: int, speed: float) -> dict[str, Any]:
             coupled = img[k].ravel() > 0
             sig[k] = (inside & coupled).reshape(h, w)
             bg[k] = (~inside & coupled).reshape(h, w)
-        r["snr"] = snr(img, sig) if sig.any() else float("nan")
-        r["cnr"] = cnr(img, sig, bg) if sig.any() and bg.any() else float("nan")
+        r["snr"] = _safe(snr, img, sig) if sig.any() else float("nan")
+        r["cnr"] = _safe(cnr, img, sig, bg) if sig.any() and bg.any() else float("nan")
         r.update({"seg": seg, "origin": g.origin.copy(), "shape": g.shape, "true_pose": true_pose,
                   "goal_pose": goal_pose, "T_world_body": e.task.scene.T_world_body.copy()})
     finally:
@@ -352,13 +364,13 @@ def table_4_rows(repeats: int, seed: int, speed: float) -> tuple[list[Row], dict
         ref = consensus(segs)
         vals: dict[str, list[float]] = {k: [] for k in PAPER_TABLE_4["liver"]}
         for s in segs:
-            vals["assd_world"].append(assd(s, ref, VOXEL_M) * 1e3)
-            vals["hd95_world"].append(hd95(s, ref, VOXEL_M) * 1e3)
-            vals["dice_world"].append(dice(s, ref))
-            a = icp_align(s, ref, VOXEL_M)
-            vals["assd_icp"].append(assd(a, ref, VOXEL_M) * 1e3)
-            vals["hd95_icp"].append(hd95(a, ref, VOXEL_M) * 1e3)
-            vals["dice_icp"].append(dice(a, ref))
+            vals["assd_world"].append(_safe(assd, s, ref, VOXEL_M, scale=1e3))
+            vals["hd95_world"].append(_safe(hd95, s, ref, VOXEL_M, scale=1e3))
+            vals["dice_world"].append(_safe(dice, s, ref))
+            a = s if not (s.any() and ref.any()) else icp_align(s, ref, VOXEL_M)
+            vals["assd_icp"].append(_safe(assd, a, ref, VOXEL_M, scale=1e3))
+            vals["hd95_icp"].append(_safe(hd95, a, ref, VOXEL_M, scale=1e3))
+            vals["dice_icp"].append(_safe(dice, a, ref))
         vals["snr"] = [r["snr"] for r in reps]
         vals["cnr"] = [r["cnr"] for r in reps]
         cov = _mean_sd([100 * r["final_fov_coverage"] for r in reps])
