@@ -429,7 +429,8 @@ def boustrophedon_path(roi: Roi, probe_width: float, *, overlap: float = OVERLAP
     """Step 3 of the module docstring: the boustrophedon path over ``roi`` with lines ``Δ_scan =
     probe_width · (1 − overlap)`` apart, poses every ``pose_spacing`` of arc length. A slice whose skin points
     break by more than ``max_gap`` along d_scan (the gap between an arm and the trunk) keeps the stretch with
-    the most of the visible region."""
+    the most of the visible region; a slice left with fewer than ``min_points`` distinct skin points along
+    d_scan (an ROI corner: test subject 1125's liver) gets no line, the kept lines numbered 0 … n_lines − 1."""
     dscan = line_spacing(probe_width, overlap)
     tol = positive("slice_tolerance", slice_tolerance)
     sp = positive("pose_spacing", pose_spacing)
@@ -447,11 +448,14 @@ def boustrophedon_path(roi: Roi, probe_width: float, *, overlap: float = OVERLAP
     labels: list[NDArray[np.int64]] = []
     seen = roi.visible[roi.inside]
     along = roi.points @ roi.d_scan
-    for k, c in enumerate(centres):
+    k = 0  # the next kept line's index
+    for c in centres:
         sel = np.abs(across - c) <= tol
         if sel.sum() < min_points:  # a line beyond the skin points (a narrow ROI edge): take the nearest slice
             sel = np.abs(across - across[np.argmin(np.abs(across - c))]) <= tol
         sel = _one_piece(sel, along, seen, max_gap)
+        if np.unique(np.round(along[sel] / 1e-9)).size < min_points:
+            continue  # a corner of the ROI where the slice's skin piece is a few points: no line there
         pos, nrm = _fit_line(roi.points[sel], roi.normals[sel], roi.d_scan, min_points)
         if k % 2 == 1:
             pos, nrm = pos[::-1], nrm[::-1]
@@ -463,4 +467,8 @@ def boustrophedon_path(roi: Roi, probe_width: float, *, overlap: float = OVERLAP
             labels.append(np.full(len(tr), -1, np.int64))
         pieces.append(T)
         labels.append(np.full(len(T), k, np.int64))
-    return ScanPath(poses=np.concatenate(pieces), line=np.concatenate(labels), n_lines=n_lines, spacing=dscan)
+        k += 1
+    if not pieces:
+        raise DegenerateInputError(f"no slice of the ROI holds {min_points} distinct skin points along d_scan; "
+                                   "allowed: a denser skin cloud or a larger ROI")
+    return ScanPath(poses=np.concatenate(pieces), line=np.concatenate(labels), n_lines=k, spacing=dscan)

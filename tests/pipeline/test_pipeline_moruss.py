@@ -344,3 +344,27 @@ def test_cli_csa_and_explore(tmp_path, capsys, mean_atlas):
                  "--out", str(tmp_path / "ex.json")]) == 0
     doc = json.loads((tmp_path / "ex.json").read_text())
     assert abs(doc["couch_plane"][3] + 0.74) < 0.005 and "liver" in doc["structures"]
+
+
+def test_boustrophedon_skips_a_corner_slice_with_too_few_points():
+    # test subject 1125's liver (#16): the ROI's last slice holds 3 skin points; that line is left out, the
+    # others are kept and numbered 0 … n_lines − 1 (before: the whole plan failed)
+    from rus_gym.pipeline.boustrophedon import Roi, boustrophedon_path
+
+    g = np.stack(np.meshgrid(np.arange(0.0, 0.2, 0.004), np.arange(0.0, 0.08, 0.004)), -1).reshape(-1, 2)
+    corner = np.array([[0.10, 0.116], [0.104, 0.116], [0.108, 0.116]])  # the last line's slice: 3 points
+    uv = np.concatenate([g, corner])
+    pts = np.column_stack([uv, np.full(len(uv), 0.9)])
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    ones = np.ones(len(pts), bool)
+    roi = Roi(points=pts, normals=nrm, visible=ones, inside=ones, d_scan=np.array([1.0, 0.0, 0.0]),
+              d_across=np.array([0.0, 1.0, 0.0]), up=np.array([0.0, 0.0, 1.0]), lo=uv.min(axis=0),
+              hi=uv.max(axis=0))
+    path = boustrophedon_path(roi, 0.045)
+    assert path.n_lines == 3  # ceil(0.116 / 0.036) = 4 slices, the corner one dropped
+    assert sorted(set(path.line[path.line >= 0].tolist())) == [0, 1, 2]
+    assert path.poses[path.line >= 0, 1, 3].max() < 0.1
+    with pytest.raises(DegenerateInputError, match="distinct skin points"):
+        boustrophedon_path(Roi(points=pts[-3:], normals=nrm[-3:], visible=ones[-3:], inside=ones[-3:],
+                               d_scan=roi.d_scan, d_across=roi.d_across, up=roi.up, lo=uv[-3:].min(axis=0),
+                               hi=uv[-3:].max(axis=0)), 0.045)
