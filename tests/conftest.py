@@ -3,9 +3,23 @@
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
+from collections.abc import Iterator
+
+import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Subject and texture caches go to a per-run temporary directory so tests never read a stale user cache.
 os.environ.setdefault("RUS_GYM_CACHE", tempfile.mkdtemp(prefix="rus_gym_test_cache_"))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _ray_shut_down_after_the_module() -> Iterator[None]:
+    """A Ray instance a test module started (and its live actors, which hold the CPUs a 2-CPU instance has)
+    ends with the module, so the next module's actors can be scheduled and its import path is its own."""
+    yield
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
