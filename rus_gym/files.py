@@ -8,6 +8,7 @@ commit of the source tree, whether it had uncommitted changes, and the package v
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
@@ -17,7 +18,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-__all__ = ["git_state", "package_versions", "provenance", "write_atomic"]
+__all__ = ["git_state", "package_versions", "provenance", "read_json", "write_atomic"]
 
 VERSION_PACKAGES = ("rus_gym", "numpy", "mujoco", "gymnasium", "stable_baselines3", "torch")
 """Packages whose versions :func:`provenance` records by default."""
@@ -52,6 +53,21 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes | Callable[[Pat
         tmp.unlink(missing_ok=True)
         raise
     return p
+
+
+def read_json(path: str | os.PathLike[str], what: str) -> Any:
+    """The JSON document in ``path``; ``FileNotFoundError`` when it is missing and
+    :class:`rus_gym.errors.CorruptFileError` when it is not JSON text, each naming ``what`` (e.g. ``"keypoint
+    file"``) and the path."""
+    from rus_gym.errors import CorruptFileError
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{what} {str(p)!r} does not exist")
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CorruptFileError(f"{what} {str(p)!r} is not valid JSON: {e}") from e
 
 
 def _git(*args: str, root: Path) -> str | None:

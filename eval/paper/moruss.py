@@ -65,6 +65,7 @@ from typing import Any, Final
 import numpy as np
 
 from eval.paper._common import Row, write_results
+from rus_gym.cli_args import parse_ids
 from rus_gym.errors import check_choice
 from rus_gym.files import write_atomic
 
@@ -394,23 +395,13 @@ def table_4_rows(repeats: int, seed: int, speed: float) -> tuple[list[Row], dict
     return rows, diag
 
 
-def _ints(name: str, text: str) -> list[int]:
-    try:
-        out = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise ValueError(f"{name}={text!r}; allowed: comma-separated subject ids") from None
-    if not out:
-        raise ValueError(f"{name}={text!r} is empty; allowed: comma-separated subject ids")
-    return out
-
-
 def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     """Write ``results.json`` / ``results.md`` / ``fig4_floor_map.png`` into ``out_dir``."""
     t0 = time.perf_counter()
     quick = bool(getattr(args, "moruss_quick", False))
     seed = int(getattr(args, "moruss_seed", 0))
     subj_text = getattr(args, "moruss_subjects", None) or ("1100" if quick else "1100,1101,1102")
-    subjects = _ints("--moruss-subjects", subj_text)
+    subjects = parse_ids(subj_text)
     tgt_text = getattr(args, "moruss_targets", None) or ("kidney_right" if quick else ",".join(TARGETS))
     targets = [t.strip() for t in tgt_text.split(",") if t.strip()]
     for t in targets:

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from rus_gym.errors import CorruptFileError, RusGymError, check_choice
-from rus_gym.files import write_atomic
+from rus_gym.files import read_json, write_atomic
 from rus_gym.pipeline.arus_cli import add_arus_commands
 
 __all__ = ["load_cloud", "load_keypoints", "load_view_priors", "main", "read_video_gray"]
@@ -85,12 +85,7 @@ def load_cloud(path: str | Path, units: str = "m") -> np.ndarray:
 def load_keypoints(path: str | Path) -> np.ndarray:
     """A, B, C, D (4×3, metres) from the keypoint JSON described in the module docstring."""
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"keypoint file {str(p)!r} does not exist")
-    try:
-        data = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CorruptFileError(f"keypoint file {str(p)!r} is not valid JSON: {e}") from e
+    data = read_json(p, "keypoint file")
     if not isinstance(data, dict):
         raise CorruptFileError(f"keypoint file {str(p)!r} must hold a JSON object with keys A, B, C, D")
     units = check_choice("units", data.get("units", "m"), UNIT_SCALE)
@@ -110,12 +105,7 @@ def load_view_priors(path: str | Path, n_views: int, units: str = "m") -> list[n
     """A JSON list of ``n_views`` 4×4 matrices ``T_cloud_viewk`` (the camera poses of the extra views in the
     main cloud's frame; translations in ``units``)."""
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"view-prior file {str(p)!r} does not exist")
-    try:
-        data = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CorruptFileError(f"view-prior file {str(p)!r} is not valid JSON: {e}") from e
+    data = read_json(p, "view-prior file")
     arr = np.asarray(data, dtype=np.float64) if isinstance(data, list) else np.zeros((0,))
     if arr.shape != (n_views, 4, 4):
         raise ValueError(

@@ -87,6 +87,7 @@ __all__ = [
     "csa_lut",
     "ik_agreement",
     "load_lut",
+    "reachable_from_base",
     "save_lut",
     "skin_samples",
     "window_membership",
@@ -1006,13 +1007,10 @@ def save_lut(path: str | Path, lut: dict[str, ArrayLike], *, meta: dict[str, Any
 
 def load_lut(path: str | Path) -> dict[str, FloatArray]:
     """Read a LUT written by :func:`save_lut`; :class:`CorruptFileError` naming the problem otherwise."""
+    from rus_gym.files import read_json
+
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"LUT file {str(p)!r} does not exist")
-    try:
-        doc = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CorruptFileError(f"LUT file {str(p)!r} is not valid JSON: {e}") from e
+    doc = read_json(p, "LUT file")
     if not isinstance(doc, dict) or doc.get("format") != LUT_FORMAT:
         raise CorruptFileError(f"LUT file {str(p)!r} is not a {LUT_FORMAT} file (no matching 'format' key)")
     if doc.get("version") != LUT_VERSION:
@@ -1054,3 +1052,30 @@ def arm_frame_windows(
     p_arm = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1], d[:, 2]], axis=1)
     a_arm = np.stack([cy * a[:, 0] + sy * a[:, 1], -sy * a[:, 0] + cy * a[:, 1], a[:, 2]], axis=1)
     return p_arm, a_arm
+
+
+def reachable_from_base(
+    cmap: CapabilityMap, base_pose: ArrayLike, points: ArrayLike, beams: ArrayLike, *, floor_z: float = 0.0,
+) -> tuple[BoolArray, NDArray[np.float32]]:
+    """``(reachable, w)`` of probe poses at world ``points`` with beam ``beams`` (N×3 each) for the platform at
+    world floor pose ``base_pose = (x, y, yaw)`` on the floor at height ``floor_z`` — the look-up :func:`csa`
+    makes per base pose (:meth:`CapabilityMap.lookup` in the arm's base frame, ``cmap.T_platform_arm`` above
+    the platform), for one base in the world frame of :mod:`rus_gym.world` (the floor at z = 0, the couch top
+    at :data:`rus_gym.world.COUCH_HEIGHT`)."""
+    b = np.asarray(base_pose, dtype=np.float64)
+    if b.shape != (3,) or not np.all(np.isfinite(b)):
+        raise ValueError(f"base_pose must be 3 finite numbers [x, y, yaw], got {np.asarray(base_pose).tolist()}")
+    p = np.asarray(points, dtype=np.float64)
+    a = np.asarray(beams, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or a.shape != p.shape:
+        raise ValueError(f"points and beams must be N×3 arrays of one shape, got {p.shape} and {a.shape}")
+    Tpa = cmap.T_platform_arm
+    c, s = np.cos(b[2]), np.sin(b[2])
+    arm = np.array([b[0] + c * Tpa[0, 3] - s * Tpa[1, 3], b[1] + s * Tpa[0, 3] + c * Tpa[1, 3],
+                    floor_z + Tpa[2, 3]])
+    yaw = b[2] + np.arctan2(Tpa[1, 0], Tpa[0, 0])
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    d = p - arm
+    p_arm = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1], d[:, 2]], axis=1)
+    a_arm = np.stack([cy * a[:, 0] + sy * a[:, 1], -sy * a[:, 0] + cy * a[:, 1], a[:, 2]], axis=1)
+    return cmap.lookup(p_arm, a_arm)
