@@ -4,12 +4,29 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import yaml
 
-__all__ = ["parse_env_kwargs", "parse_ids"]
+from rus_gym.errors import RusGymError
+
+__all__ = ["USER_ERRORS", "parse_env_kwargs", "parse_ids", "run_cli"]
+
+USER_ERRORS: tuple[type[BaseException], ...] = (RusGymError, ValueError, FileNotFoundError, FileExistsError,
+                                               ImportError)
+"""What a CLI reports as one line (``error: …``, exit status 2) rather than a traceback: rus_gym's own errors, a
+wrong argument, a missing or existing path, a missing optional extra."""
+
+
+def run_cli(main: Callable[[], int]) -> int:
+    """``main()``, with a user's error (:data:`USER_ERRORS`) printed as one line on stderr and exit status 2."""
+    try:
+        return main()
+    except USER_ERRORS as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 def parse_env_kwargs(items: Sequence[str] | None) -> dict[str, Any]:

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from rus_gym.cli_args import run_cli
 from rus_gym.errors import RusGymError, UnknownNameError, check_choice
 
 from .config import (
@@ -497,12 +498,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def cli() -> int:
-    """``main()`` with configuration errors printed as one line (exit status 2)."""
-    try:
-        return main()
-    except (RusGymError, ValueError, FileNotFoundError, FileExistsError, ImportError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    """``main()`` with configuration errors printed as one line (exit status 2) instead of a traceback."""
+    return run_cli(main)
 
 
 if __name__ == "__main__":

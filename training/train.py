@@ -47,7 +47,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv
 
-from rus_gym.errors import RusGymError, check_choice
+from rus_gym.cli_args import run_cli
+from rus_gym.errors import check_choice
 from rus_gym.files import provenance
 
 from .callbacks import (
@@ -464,11 +465,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def cli() -> int:
     """``main()`` with configuration errors printed as one line (exit status 2) instead of a traceback."""
-    try:
-        return main()
-    except (RusGymError, ValueError, FileNotFoundError, FileExistsError, ImportError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return run_cli(main)
 
 
 if __name__ == "__main__":
