@@ -64,6 +64,7 @@ __all__ = [
     "boustrophedon_path",
     "lift_transition",
     "line_spacing",
+    "outward_normals",
     "target_roi",
     "visible_region",
 ]
@@ -116,6 +117,12 @@ def _normals(points: FloatArray, normals: ArrayLike | None, up: FloatArray) -> F
     if np.any(ln < 1e-12):
         raise DegenerateInputError("skin_normals holds zero-length normals; allowed: outward unit normals")
     return n / ln
+
+
+def outward_normals(points: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)) -> FloatArray:
+    """Outward unit normals of a body's skin cloud (N×3) seen from above along ``up``: the PCA normals
+    :func:`target_roi` estimates when it is given none."""
+    return _normals(points3(points, "points", 3), None, _unit(up, "up"))
 
 
 def visible_region(skin_points: ArrayLike, skin_normals: ArrayLike, target_points: ArrayLike, depth: float,

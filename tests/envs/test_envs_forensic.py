@@ -247,6 +247,25 @@ def test_snr_and_cnr_known_answers():
         fm.snr(np.ones((4, 4)), sig)
 
 
+def test_plan_keeps_to_the_skin_the_base_reaches(moruss, monkeypatch):
+    """REACH_FILTER: the ROI is drawn from the skin the arm reaches from b* — every line pose is reachable by the
+    capability map, and the ROI is a part of the unfiltered one, which encloses the true target (ESF < 1)."""
+    import rus_gym.envs.plans.moruss as M
+    from rus_gym.pipeline.csa import capability_map, reachable_from_base
+
+    task = moruss[0].task
+    plan = M.plan_target(task.scene, task.subject, TARGET, "oracle")
+    P = plan.poses[plan.line >= 0]
+    ok, _ = reachable_from_base(capability_map("ur3_mobile"), plan.b_star, P[:, :3, 3], P[:, :3, 2])
+    assert ok.mean() > 0.97
+    monkeypatch.setattr(M, "REACH_FILTER", False)
+    full = M.plan_target(task.scene, task.subject, TARGET, "oracle")
+    assert full.esf < 1.0 < plan.esf  # the full ROI encloses the target; the reachable one is a part of it
+    Q = full.poses[full.line >= 0]
+    ok_full, _ = reachable_from_base(capability_map("ur3_mobile"), full.b_star, Q[:, :3, 3], Q[:, :3, 2])
+    assert ok_full.mean() < 0.8 and (plan.line >= 0).sum() < (full.line >= 0).sum()
+
+
 def test_oracle_registration_plans_on_the_true_structure(moruss):
     """The ``registration="oracle"`` ablation: the target estimate is the subject's true structure."""
     from rus_gym.envs.plans.moruss import _world, plan_target, true_structure_points
@@ -255,7 +274,7 @@ def test_oracle_registration_plans_on_the_true_structure(moruss):
     task = env.task
     plan = plan_target(task.scene, task.subject, TARGET, "oracle")
     np.testing.assert_allclose(plan.estimate, _world(task.scene, true_structure_points(task.subject, TARGET)))
-    assert plan.assd == 0.0 and plan.esf < 1.0
+    assert plan.assd == 0.0
     atlas_plan = task.plan(TARGET)
     assert atlas_plan.assd > 0.0  # the registered atlas is not the subject
     # the oracle base stands beside the couch on the target's side, level with the target

@@ -44,11 +44,11 @@ from numpy.typing import NDArray
 
 from rus_gym.errors import check_choice
 
-__all__ = ["ABDOMINAL", "BASE_CLEARANCE", "IMAGING_DEPTH", "PLAN_VERSION", "REGISTRATIONS", "TARGETS",
+__all__ = ["ABDOMINAL", "BASE_CLEARANCE", "IMAGING_DEPTH", "PLAN_VERSION", "REACH_FILTER", "REGISTRATIONS", "TARGETS",
            "BaseScan", "TargetPlan", "cached_plan", "fixed_base_pose", "oracle_base_pose",
-           "plan_target", "scan_from_base", "track_path", "true_structure_points"]
+           "plan_target", "reachable_skin", "scan_from_base", "track_path", "true_structure_points"]
 
-PLAN_VERSION = "moruss-plan-13"
+PLAN_VERSION = "moruss-plan-14"
 """Bump with any change of the planning stage that changes its output."""
 TARGETS = ("liver", "kidney_right", "kidney_left", "femur_right", "femur_left")
 """The paper's simulation targets (III-A)."""
@@ -72,7 +72,11 @@ MAX_NORMAL_ANGLE = float(np.deg2rad(65.0))
 """Skin leaning more than this from the couch normal is not scanned (rad): the probe's contact on steeper flanks
 is unreliable in the scene's contact model (plane proxies under the face), and a UR3 from a base beside the
 couch presses there nearly sideways."""
-"""Grid step (m) of the oracle skin cloud."""
+REACH_FILTER = True
+"""Plan over the skin the arm reaches from ``b*`` (step 3 of the module docstring): the ROI is drawn from the skin
+points whose orthogonal probe pose the UR3's capability map (the CSA's, :func:`rus_gym.pipeline.csa.capability_map`)
+says the arm reaches from the planned base — the windows the CSA counted in ``C_i(b*)``. ``False``: the ROI of all
+skin that sees the target (the arm then scans the part it reaches, one third of the liver's poses)."""
 
 FloatArray = NDArray[np.float64]
 
@@ -164,6 +168,17 @@ class TargetPlan:
         return np.asarray(self.estimate.mean(axis=0))
 
 
+def reachable_skin(scene: Any, base_pose: FloatArray, skin: FloatArray, normals: FloatArray) -> NDArray[np.bool_]:
+    """Mask of the world ``skin`` points (outward ``normals``) whose orthogonal probe pose the scene's mobile arm
+    reaches from world ``base_pose`` (x, y, yaw) by its capability map
+    (:func:`rus_gym.pipeline.csa.reachable_from_base`; 98.6–99.2 % the same verdicts as per-pose IK on the liver
+    plans of test subjects 1100–1101)."""
+    from rus_gym.pipeline.csa import capability_map, reachable_from_base
+
+    ok, _ = reachable_from_base(capability_map(scene.robot.name), base_pose, skin, -normals)
+    return ok
+
+
 def _point_assd(a: FloatArray, b: FloatArray) -> float:
     from scipy.spatial import cKDTree
 
@@ -222,7 +237,8 @@ def cached_lut(targets: tuple[str, ...]) -> dict[str, Any]:
 def plan_target(scene: Any, subject: Any, target: str, registration: str,
                 atlas_inputs: tuple[Any, dict[str, FloatArray], FloatArray] | None = None) -> TargetPlan:
     """Steps 1-3 of the module docstring for one target."""
-    from rus_gym.pipeline.boustrophedon import boustrophedon_path, target_roi
+    from rus_gym.errors import DegenerateInputError
+    from rus_gym.pipeline.boustrophedon import boustrophedon_path, outward_normals, target_roi
     from rus_gym.pipeline.forensic_metrics import esf
 
     check_choice("target", target, TARGETS)
@@ -234,16 +250,25 @@ def plan_target(scene: Any, subject: Any, target: str, registration: str,
         estimate = truth
         b_star = oracle_base_pose(scene, truth)
         skin, normals = oracle_skin(scene)
-        roi = target_roi(skin, estimate, IMAGING_DEPTH, skin_normals=normals, d_scan=d_scan, up=up,
-                         max_normal_angle=MAX_NORMAL_ANGLE, half_angle=HALF_ANGLE, face_radius=FACE_RADIUS)
         err = 0.0
     else:
-        reg, b, cloud = atlas_inputs if atlas_inputs is not None else _atlas_inputs(scene, (target,))
+        reg, b, skin = atlas_inputs if atlas_inputs is not None else _atlas_inputs(scene, (target,))
         estimate = np.asarray(reg.structure(target), np.float64)
         b_star = b[target]
-        roi = target_roi(cloud, estimate, IMAGING_DEPTH, d_scan=d_scan, up=up, max_normal_angle=MAX_NORMAL_ANGLE,
-                         half_angle=HALF_ANGLE, face_radius=FACE_RADIUS)
+        normals = outward_normals(skin, up)
         err = _point_assd(estimate, truth)
+    kw = dict(d_scan=d_scan, up=up, max_normal_angle=MAX_NORMAL_ANGLE, half_angle=HALF_ANGLE,
+              face_radius=FACE_RADIUS)
+    roi = None
+    if REACH_FILTER:
+        ok = reachable_skin(scene, b_star, skin, normals)
+        if ok.sum() >= 3:
+            try:
+                roi = target_roi(skin[ok], estimate, IMAGING_DEPTH, skin_normals=normals[ok], **kw)
+            except DegenerateInputError:  # nothing reachable sees the target: the full ROI (scanned in part)
+                roi = None
+    if roi is None:
+        roi = target_roi(skin, estimate, IMAGING_DEPTH, skin_normals=normals, **kw)
     path = boustrophedon_path(roi, PROBE_WIDTH)
     uv = np.stack([truth @ roi.d_scan, truth @ roi.d_across], axis=1)
     e = esf(roi.lo, roi.hi, uv.min(axis=0), uv.max(axis=0))
@@ -260,7 +285,7 @@ def plan_key(subject_id: int, scene: Any, target: str, registration: str) -> str
                "T_world_body": np.round(scene.T_world_body, 9).tolist(), "robot": scene.robot.name,
                "target": target, "registration": registration,
                "settings": [IMAGING_DEPTH, PROBE_WIDTH, BASE_CLEARANCE, SKIN_STEP, MAX_NORMAL_ANGLE, HALF_ANGLE,
-                            FACE_RADIUS]}
+                            FACE_RADIUS, REACH_FILTER]}
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 
