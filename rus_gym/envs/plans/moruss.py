@@ -18,7 +18,9 @@ Per target structure ``i`` (:data:`TARGETS`):
    window (the 60° sector swept about the beam, 15 cm deep: the CSA's window) the estimated target is
    visible, their bounding box along
    the transversal scan direction, the boustrophedon of cubic B-splines, lines 36 mm apart (the 45 mm convex
-   face with 20 % overlap). Skin: ``"atlas"`` — the exploration's body cloud (the paper re-scans the local
+   face with 20 % overlap). With :data:`REACH_FILTER` (default) only skin whose orthogonal probe pose the arm
+   reaches from b* (the CSA's capability map) enters the ROI: the windows the CSA counted in ``C_i(b*)``, so the
+   whole path is scanned (it was a third of the liver's poses, in broken runs). Skin: ``"atlas"`` — the exploration's body cloud (the paper re-scans the local
    surface at b*; the exploration cloud stands in for that scan); ``"oracle"`` — the subject's skin surface
    on a 4 mm grid.
 
