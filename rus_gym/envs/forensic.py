@@ -90,6 +90,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from rus_gym.envs._coverage import mark_voxels
 from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
@@ -490,22 +491,9 @@ class ForensicEnv(RusEnv):
               ) -> int:
         """Mark the target voxels under ``pixels`` in ``filled_grid``; returns how many were new."""
         g = self._grid
-        r, c = np.nonzero(pixels)
-        if r.size == 0:
-            return 0
         T = T_body_probe @ self.task.T_probe_image
-        px = self.task.pixel
-        p = (T[:3, 0] * (c * px)[:, None] + T[:3, 1] * (r * px)[:, None]) + T[:3, 3]
-        idx = np.floor((p - g.origin) / VOXEL + 0.5).astype(np.int64)
-        ok = np.all((idx >= 0) & (idx < np.array(g.shape)), axis=1)
-        idx = idx[ok]
-        if idx.size == 0:
-            return 0
-        flat = np.asarray(np.ravel_multi_index(tuple(idx.T), g.shape))
-        filled = filled_grid.reshape(-1)
-        new = np.unique(flat[~filled[flat] & g.target.reshape(-1)[flat]])
-        filled[new] = True
-        return int(new.size)
+        return mark_voxels(pixels, T, self.task.pixel, np.asarray(g.origin, np.float64), VOXEL, g.target,
+                           filled_grid)
 
     def _coverage_fraction(self) -> float:
         return float(self._n_filled / self._n_target)

@@ -89,6 +89,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from rus_gym.envs._coverage import mark_voxels
 from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
@@ -345,24 +346,11 @@ class SweepEnv(RusEnv):
         task: SweepTask = self.task
         fr = self._frame
         seen = fr.visible & task.target_lut[fr.labels]
-        r, c = np.nonzero(seen)
-        if r.size == 0:
-            return 0
         T = T_body_probe @ task.T_probe_image
-        px = task.pixel
-        p = (T[:3, 0] * (c * px)[:, None] + T[:3, 1] * (r * px)[:, None]) + T[:3, 3]
-        idx = np.floor((p - task.grid_origin) / VOXEL + 0.5).astype(np.int64)
-        ok = np.all((idx >= 0) & (idx < np.array(task.grid_shape)), axis=1)
-        idx = idx[ok]
-        if idx.size == 0:
-            return 0
-        flat = np.asarray(np.ravel_multi_index(tuple(idx.T), task.grid_shape))
-        filled = self._filled.reshape(-1)
-        # unique only among the candidates: most pixels fall in voxels filled before
-        new = np.unique(flat[~filled[flat] & task.target_voxels.reshape(-1)[flat]])
-        filled[new] = True
-        self._n_filled += int(new.size)
-        return int(new.size)
+        n_new = mark_voxels(seen, T, task.pixel, np.asarray(task.grid_origin, np.float64), VOXEL,
+                            task.target_voxels, self._filled)
+        self._n_filled += n_new
+        return n_new
 
     def _coverage_fraction(self) -> float:
         return float(self._n_filled / self._n_target)
