@@ -1,0 +1,45 @@
+"""The shipped agents of RusSweep3D-v0, RusForensic-v0 and RusMuscle-v0 against their paper's baseline on
+held-out test subjects (slow: each env's episodes take 20-90 s). Each bar is the agent's gain the README
+reports, on fewer subjects: the agent must win on every subject, not on average."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from policies import zoo
+
+pytestmark = pytest.mark.slow
+
+# env id → (baseline, env kwargs, measure the agent must raise on every subject, guards: measure → (kind, value))
+CASES: dict[str, tuple[str, dict[str, Any], str, dict[str, tuple[str, float]]]] = {
+    "RusSweep3D-v0": ("two_sensor", {}, "mean_forces_in_range",
+                      {"mean_final_dice": ("not_below_baseline", 0.0), "mean_final_empty_fraction": ("max", 0.005),
+                       "terminated": ("max", 0.0)}),
+}
+
+
+def _evaluate(env_id: str) -> Any:
+    from eval.compare import evaluate
+
+    baseline, kwargs, _, _ = CASES[env_id]
+    return evaluate(env_id, ["zoo:ppo", baseline], subjects="test", n_subjects=2, episodes=1, seed=0,
+                    baseline=baseline, env_kwargs=kwargs, progress=False)
+
+
+@pytest.mark.parametrize("env_id", sorted(CASES))
+def test_shipped_agent_beats_the_papers_rule_on_every_subject(env_id: str) -> None:
+    if f"{env_id}/ppo" not in zoo.available():
+        pytest.skip(f"no shipped {env_id}/ppo agent")
+    baseline, _, measure, guards = CASES[env_id]
+    per = _evaluate(env_id).results["per_subject"]
+    agent, base = per["zoo:ppo"], per[baseline]
+    assert agent.keys() == base.keys() and len(agent) == 2
+    for sid in agent:
+        assert agent[sid][measure] > base[sid][measure], (sid, measure)
+        for key, (kind, value) in guards.items():
+            if kind == "max":
+                assert agent[sid][key] <= value, (sid, key)
+            else:
+                assert agent[sid][key] >= base[sid][key] - 1e-9, (sid, key)

@@ -1,0 +1,24 @@
+# PPO for RusForensic-v0 on features, residual on MORUSS's P force law at 2.5 N (issue #16): the shipped agent's
+# run. Against ppo.yml's shared scanning entry: exploration starts small (log_std_init −2.3, σ ≈ 0.1 of the
+# action range: 1 mm of the 10 mm depth range, 0.1° of tilt per step). σ = 0.3 on the depth presses the probe
+# past the 15 N abort within 2–300 steps on train subjects 0–2; σ = 0.1 scans the whole path. Episodes are
+# one target's boustrophedon (750–3,800 steps), so an update holds about two of them.
+RusForensic-v0:
+  n_timesteps: 200000
+  n_envs: 2
+  policy: MlpPolicy
+  normalize: true
+  normalize_kwargs: {norm_obs: true, norm_reward: true}
+  n_steps: 2048
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs:
+    net_arch: {pi: [64, 64], vf: [64, 64]}
+    activation_fn: Tanh
+    log_std_init: -2.3
