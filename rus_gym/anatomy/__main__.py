@@ -109,7 +109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _subject_set_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``check`` and ``build``: which subjects, which envs, how, and where the summary goes."""
     p.add_argument("--split", default="all", help="train, val, test, ood or all (default: all)")
-    p.add_argument("--subjects", default=None, help="explicit ids 1,2,3 instead of a split")
+    p.add_argument("--subjects", default=None, help="explicit ids (1,2,3 or 0-95) instead of a split")
     p.add_argument("--env", action="append", default=None, metavar="ID",
                    help="env id (repeatable; default: every env of the suite that plans per subject)")
     p.add_argument("--sample", type=int, default=None, help="K subjects spread evenly over the split")
@@ -124,9 +124,10 @@ def _subject_set_arguments(p: argparse.ArgumentParser) -> None:
 
 def _check(args: argparse.Namespace) -> int:
     # the check needs the envs, a layer above anatomy: imported here, at the command line's edge only
+    from rus_gym.cli_args import parse_ids
     from rus_gym.envs.check import print_summary, run_check
 
-    ids = [int(x) for x in args.subjects.split(",") if x.strip()] if args.subjects else None
+    ids = parse_ids(args.subjects) if args.subjects else None
     out = args.out or f"{args.cmd}_{args.split if ids is None else 'subjects'}.json"
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"workers={args.workers!r} is invalid; allowed: an integer >= 1")

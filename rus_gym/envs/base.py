@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import warnings
 from collections import OrderedDict
 from collections.abc import Iterator, Mapping, Sequence
@@ -76,10 +77,11 @@ def parse_enum(argument: str, value: Any, enum: type[Enum]) -> Any:
 
 
 def resolve_subjects(subjects: str | int | os.PathLike[str] | Sequence[int | str | os.PathLike[str]]) -> list[int]:
-    """Subject ids from a split name, a bench phantom's name (:data:`rus_gym.anatomy.PHANTOMS`, e.g.
-    ``"cirs_thyroid_074"``: its id in :data:`~rus_gym.anatomy.PHANTOM_IDS`) or an explicit list of ids, phantom
-    names and imported subject directories (:mod:`rus_gym.anatomy.imported`, registered here); unknown splits,
-    names, ids and paths raise. Which phantoms an env can scan is the env's business (its ``_build_task``)."""
+    """Subject ids from a split name, an id spec (``"0-95"``, ``"1100-1119,1150"``), a bench phantom's name
+    (:data:`rus_gym.anatomy.PHANTOMS`, e.g. ``"cirs_thyroid_074"``: its id in :data:`~rus_gym.anatomy.PHANTOM_IDS`)
+    or an explicit list of ids, phantom names and imported subject directories (:mod:`rus_gym.anatomy.imported`,
+    registered here); unknown splits, names, ids and paths raise. Which phantoms an env can scan is the env's
+    business (its ``_build_task``)."""
     from rus_gym.anatomy import (
         SPLITS,  # imported lazily: anatomy builds nothing at import time
         imported,
@@ -90,6 +92,10 @@ def resolve_subjects(subjects: str | int | os.PathLike[str] | Sequence[int | str
         return list(SPLITS[subjects])
     if isinstance(subjects, str) and subjects in PHANTOM_IDS:
         return [PHANTOM_IDS[subjects]]
+    if isinstance(subjects, str) and re.fullmatch(r"[\d\s,-]*\d[\d\s,-]*", subjects) and not Path(subjects).exists():
+        from rus_gym.cli_args import parse_ids
+
+        return resolve_subjects(parse_ids(subjects))  # "0-95", "1100-1119,1150": ids and ranges, checked below
     if isinstance(subjects, str | os.PathLike):
         if not Path(subjects).exists():
             check_choice("subjects", subjects, [*SPLITS, *PHANTOM_IDS, "<imported subject directory>"])

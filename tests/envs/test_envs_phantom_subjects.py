@@ -39,3 +39,11 @@ def test_each_phantom_has_its_own_cache_key_apart_from_the_virtual_subjects() ->
 
     keys = {subject_key(pid) for pid in PHANTOM_IDS.values()} | {subject_key(1100)}
     assert len(keys) == len(PHANTOM_IDS) + 1
+
+
+def test_an_id_spec_string_resolves_like_the_cli_ranges() -> None:
+    """``subjects="0-3"`` (what ``--env-kwargs subjects:0-3`` passes) is the ids 0-3; unknown ids still raise."""
+    assert resolve_subjects("0-3") == [0, 1, 2, 3]
+    assert resolve_subjects("1100,1102-1103") == [1100, 1102, 1103]
+    with pytest.raises(ValueError, match="1300 is not a known subject"):
+        resolve_subjects("1298-1300")
