@@ -74,7 +74,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from eval.paper._common import Row, write_results
+from eval.paper._common import Row, scan_speed_option, write_results
 from rus_gym.errors import check_choice
 from rus_gym.files import write_atomic
 
@@ -419,10 +419,7 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     t0 = time.perf_counter()
     quick = bool(getattr(args, "arus_quick", False))
     seed = int(getattr(args, "arus_seed", 0))
-    speed = getattr(args, "arus_scan_speed", None)
-    speed = float(speed) if speed is not None else (QUICK_SPEED if quick else 0.005)
-    if not (math.isfinite(speed) and speed > 0):
-        raise ValueError(f"--arus-scan-speed={speed!r}; allowed: a positive speed in m/s")
+    speed = scan_speed_option(args, "arus-scan-speed", QUICK_SPEED, 0.005)
 
     def opt(name: str, quick_v: int, full_v: int) -> int:
         v = getattr(args, name, None)

@@ -64,7 +64,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from eval.paper._common import Row, write_results
+from eval.paper._common import Row, scan_speed_option, write_results
 from rus_gym.cli_args import parse_ids
 from rus_gym.errors import check_choice
 from rus_gym.files import write_atomic
@@ -412,10 +412,7 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     repeats = int(repeats) if repeats is not None else (2 if quick else 5)
     if repeats < 2:
         raise ValueError(f"--moruss-repeats={repeats!r}; allowed: an integer >= 2 (a consensus needs repeats)")
-    speed = getattr(args, "moruss_scan_speed", None)
-    speed = float(speed) if speed is not None else (QUICK_SPEED if quick else 0.025)
-    if not (np.isfinite(speed) and speed > 0):
-        raise ValueError(f"--moruss-scan-speed={speed!r}; allowed: a positive speed in m/s")
+    speed = scan_speed_option(args, "moruss-scan-speed", QUICK_SPEED, 0.025)
 
     runs, failed = simulate(subjects, targets, seed, speed)
     rows2, d2 = table_2_rows(runs)
