@@ -368,7 +368,7 @@ def table_4_rows(repeats: int, seed: int, speed: float) -> tuple[list[Row], dict
             vals["assd_world"].append(_safe(assd, s, ref, VOXEL_M, scale=1e3))
             vals["hd95_world"].append(_safe(hd95, s, ref, VOXEL_M, scale=1e3))
             vals["dice_world"].append(_safe(dice, s, ref))
-            a = s if not (s.any() and ref.any()) else icp_align(s, ref, VOXEL_M)
+            a = s if min(int(s.sum()), int(ref.sum())) < 3 else icp_align(s, ref, VOXEL_M)  # ICP needs 3 points
             vals["assd_icp"].append(_safe(assd, a, ref, VOXEL_M, scale=1e3))
             vals["hd95_icp"].append(_safe(hd95, a, ref, VOXEL_M, scale=1e3))
             vals["dice_icp"].append(_safe(dice, a, ref))

@@ -249,7 +249,7 @@ def test_snr_and_cnr_known_answers():
 
 def test_plan_keeps_to_the_skin_the_base_reaches(moruss, monkeypatch):
     """REACH_FILTER: the ROI is drawn from the skin the arm reaches from b* — every line pose is reachable by the
-    capability map, and the ROI is a part of the unfiltered one, which encloses the true target (ESF < 1)."""
+    capability map, the path is shorter than over the unfiltered ROI, and the ESF stays the unfiltered ROI's (< 1)."""
     import rus_gym.envs.plans.moruss as M
     from rus_gym.pipeline.csa import capability_map, reachable_from_base
 
@@ -260,7 +260,7 @@ def test_plan_keeps_to_the_skin_the_base_reaches(moruss, monkeypatch):
     assert ok.mean() > 0.97
     monkeypatch.setattr(M, "REACH_FILTER", False)
     full = M.plan_target(task.scene, task.subject, TARGET, "oracle")
-    assert full.esf < 1.0 < plan.esf  # the full ROI encloses the target; the reachable one is a part of it
+    assert full.esf == plan.esf < 1.0  # the ESF is the paper's ROI's, which encloses the target
     Q = full.poses[full.line >= 0]
     ok_full, _ = reachable_from_base(capability_map("ur3_mobile"), full.b_star, Q[:, :3, 3], Q[:, :3, 2])
     assert ok_full.mean() < 0.8 and (plan.line >= 0).sum() < (full.line >= 0).sum()

@@ -16,16 +16,16 @@ Per target structure ``i`` (:data:`TARGETS`):
    centroid, facing the couch.
 3. **ROI and path** (II-C-3, :mod:`rus_gym.pipeline.boustrophedon`): the skin points from whose convex-probe
    window (the 60° sector swept about the beam, 15 cm deep: the CSA's window) the estimated target is
-   visible, their bounding box along
-   the transversal scan direction, the boustrophedon of cubic B-splines, lines 36 mm apart (the 45 mm convex
-   face with 20 % overlap). With :data:`REACH_FILTER` (default) only skin whose orthogonal probe pose the arm
-   reaches from b* (the CSA's capability map) enters the ROI: the windows the CSA counted in ``C_i(b*)``, so the
-   whole path is scanned (it was a third of the liver's poses, in broken runs). Skin: ``"atlas"`` — the exploration's body cloud (the paper re-scans the local
-   surface at b*; the exploration cloud stands in for that scan); ``"oracle"`` — the subject's skin surface
-   on a 4 mm grid.
+   visible, their bounding box along the transversal scan direction, the boustrophedon of cubic B-splines,
+   lines 36 mm apart (the 45 mm convex face with 20 % overlap). With :data:`REACH_FILTER` (default) the path
+   covers only the part of that ROI whose orthogonal probe pose the arm reaches from b* (the CSA's capability
+   map): the windows the CSA counted in ``C_i(b*)``, so the whole path is scanned (it was a third of the
+   liver's poses, in broken runs). Skin: ``"atlas"`` — the exploration's body cloud (the paper re-scans the
+   local surface at b*; the exploration cloud stands in for that scan); ``"oracle"`` — the subject's skin
+   surface on a 4 mm grid.
 
-Also stored: the ESF of the ROI against the true target (III-A) and the ASSD between the estimated and the true
-structure.
+Also stored: the ESF of the (paper's, unfiltered) ROI against the true target (III-A) and the ASSD between the
+estimated and the true structure.
 
 4. **What a base reaches** (:func:`scan_from_base`, not cached on disk: it depends on the base): the plan's
    line poses followed with damped least-squares IK from the base (:func:`track_path`, warm-started along the
@@ -50,7 +50,7 @@ __all__ = ["ABDOMINAL", "BASE_CLEARANCE", "IMAGING_DEPTH", "PLAN_VERSION", "REAC
            "BaseScan", "TargetPlan", "cached_plan", "fixed_base_pose", "oracle_base_pose",
            "plan_target", "reachable_skin", "scan_from_base", "track_path", "true_structure_points"]
 
-PLAN_VERSION = "moruss-plan-14"
+PLAN_VERSION = "moruss-plan-15"
 """Bump with any change of the planning stage that changes its output."""
 TARGETS = ("liver", "kidney_right", "kidney_left", "femur_right", "femur_left")
 """The paper's simulation targets (III-A)."""
@@ -161,7 +161,8 @@ class TargetPlan:
     """Per pose: its line, −1 on a lift."""
     n_lines: int
     esf: float
-    """ESF of the ROI against the true target's box (couch-plane axes)."""
+    """ESF of the ROI against the true target's box (couch-plane axes): the paper's ROI (the skin that sees the
+    target), not its reachable part the path covers (:data:`REACH_FILTER`)."""
     assd: float
     """ASSD (m) between the estimated and the true structure (0 for the oracle)."""
 
@@ -261,19 +262,18 @@ def plan_target(scene: Any, subject: Any, target: str, registration: str,
         err = _point_assd(estimate, truth)
     kw = dict(d_scan=d_scan, up=up, max_normal_angle=MAX_NORMAL_ANGLE, half_angle=HALF_ANGLE,
               face_radius=FACE_RADIUS)
-    roi = None
+    roi = paper_roi = target_roi(skin, estimate, IMAGING_DEPTH, skin_normals=normals, **kw)
     if REACH_FILTER:
         ok = reachable_skin(scene, b_star, skin, normals)
         if ok.sum() >= 3:
             try:
                 roi = target_roi(skin[ok], estimate, IMAGING_DEPTH, skin_normals=normals[ok], **kw)
             except DegenerateInputError:  # nothing reachable sees the target: the full ROI (scanned in part)
-                roi = None
-    if roi is None:
-        roi = target_roi(skin, estimate, IMAGING_DEPTH, skin_normals=normals, **kw)
+                roi = paper_roi
     path = boustrophedon_path(roi, PROBE_WIDTH)
-    uv = np.stack([truth @ roi.d_scan, truth @ roi.d_across], axis=1)
-    e = esf(roi.lo, roi.hi, uv.min(axis=0), uv.max(axis=0))
+    # the ESF (III-A) of the paper's ROI: the skin that sees the target, whatever the arm reaches
+    uv = np.stack([truth @ paper_roi.d_scan, truth @ paper_roi.d_across], axis=1)
+    e = esf(paper_roi.lo, paper_roi.hi, uv.min(axis=0), uv.max(axis=0))
     return TargetPlan(target, registration, estimate, np.asarray(b_star, np.float64), path.poses, path.line,
                       path.n_lines, e, err)
 
