@@ -109,6 +109,8 @@ WINDOWS = {"liver": "liver", "kidney_right": "kidney", "kidney_left": "kidney", 
 """The subject's label-volume window each target is imaged in (femurs: the whole-body 3 mm volume)."""
 TARGET_TISSUES = {"liver": ("liver",), "kidney_right": ("kidney",), "kidney_left": ("kidney",),
                   "femur_right": ("bone",), "femur_left": ("bone",)}
+TISSUE_DAMPING_RATIO = 0.1
+"""Damping ratio of the probe–tissue contact (:func:`rus_gym.world.build_scene`; see ``_build_task``)."""
 ROOM_START = ((1.1, 1.6), (-1.6, 0.4))
 """Where the base starts in the room (body frame): |x| and y ranges (m), on either side of the couch."""
 
@@ -337,8 +339,12 @@ class ForensicEnv(RusEnv):
         from rus_gym.world import build_scene
 
         subject = make_subject(subject_id)
+        # Tissue damping ζ = 0.1 of the arm's apparent mass at the probe, as RusCardiac-v0 and RusSweep3D-v0 use:
+        # with build_scene's ζ = 1 the face meeting steep flank skin at scan speed rang (0 → 9 → 0 → 17 N over
+        # consecutive periods, 8 N per contact at 0.2 mm depth: the damping term) and 5 of 12 `moruss` episodes
+        # on test 1100-1105 ended in the 15 N abort; with ζ = 0.1 none did (coverage 0.26 → 0.36).
         scene = build_scene(subject.heightmap, robot="ur3_mobile", probe="convex", camera="joint4",
-                            keypoints=subject.keypoints)
+                            keypoints=subject.keypoints, tissue_damping_ratio=TISSUE_DAMPING_RATIO)
         probe = _probe()
         x0, z0, px = probe.image_extent()
         T_pi = np.eye(4)
