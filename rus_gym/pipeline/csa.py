@@ -1038,17 +1038,23 @@ def arm_frame_windows(
     ``pose_index`` of ``result`` — the pairs :func:`csa` looks up, for checks against IK."""
     ks = np.asarray(pose_index, dtype=np.intp)
     js = np.asarray(roi_index, dtype=np.intp)
-    poses = result.base_poses[ks]
     n = result.roi_normals if roi_normals is None else np.asarray(roi_normals, dtype=np.float64)
-    Tpa = cmap.T_platform_arm
-    yaw_arm = np.arctan2(Tpa[1, 0], Tpa[0, 0])
+    # the atlas frame has the couch top at z = 0: the platform's floor lies couch_height below it
+    return _arm_frame(result.base_poses[ks], result.roi[js], -n[js], cmap.T_platform_arm, -couch_height)
+
+
+def _arm_frame(poses: FloatArray, points: FloatArray, beams: FloatArray, T_platform_arm: FloatArray,
+               floor_z: float) -> tuple[FloatArray, FloatArray]:
+    """Probe positions and beam directions (N×3 each) in the arm's base frame, for platforms at floor poses
+    ``poses`` (N×3 or 1×3: x, y, yaw) on the floor at height ``floor_z`` of the points' frame."""
+    Tpa = T_platform_arm
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     arm = np.stack([poses[:, 0] + c * Tpa[0, 3] - s * Tpa[1, 3], poses[:, 1] + s * Tpa[0, 3] + c * Tpa[1, 3],
-                    np.full(len(poses), Tpa[2, 3] - couch_height)], axis=1)
-    yaw = poses[:, 2] + yaw_arm
+                    np.full(len(poses), floor_z + Tpa[2, 3])], axis=1)
+    yaw = poses[:, 2] + np.arctan2(Tpa[1, 0], Tpa[0, 0])
     cy, sy = np.cos(yaw), np.sin(yaw)
-    d = result.roi[js] - arm
-    a = -n[js]
+    d = points - arm
+    a = beams
     p_arm = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1], d[:, 2]], axis=1)
     a_arm = np.stack([cy * a[:, 0] + sy * a[:, 1], -sy * a[:, 0] + cy * a[:, 1], a[:, 2]], axis=1)
     return p_arm, a_arm
@@ -1069,13 +1075,5 @@ def reachable_from_base(
     a = np.asarray(beams, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or a.shape != p.shape:
         raise ValueError(f"points and beams must be N×3 arrays of one shape, got {p.shape} and {a.shape}")
-    Tpa = cmap.T_platform_arm
-    c, s = np.cos(b[2]), np.sin(b[2])
-    arm = np.array([b[0] + c * Tpa[0, 3] - s * Tpa[1, 3], b[1] + s * Tpa[0, 3] + c * Tpa[1, 3],
-                    floor_z + Tpa[2, 3]])
-    yaw = b[2] + np.arctan2(Tpa[1, 0], Tpa[0, 0])
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    d = p - arm
-    p_arm = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1], d[:, 2]], axis=1)
-    a_arm = np.stack([cy * a[:, 0] + sy * a[:, 1], -sy * a[:, 0] + cy * a[:, 1], a[:, 2]], axis=1)
+    p_arm, a_arm = _arm_frame(b[None], p, a, cmap.T_platform_arm, floor_z)
     return cmap.lookup(p_arm, a_arm)
