@@ -50,11 +50,10 @@ class Row:
         return d
 
 
-def scan_speed_option(args: Any, name: str, quick_value: float, full_value: float) -> float:
-    """The ``--NAME`` scan speed (m/s) of a reproduction: the option's value, else ``quick_value`` under its
-    ``--…-quick`` flag and ``full_value`` otherwise; ``ValueError`` naming the option unless positive."""
+def scan_speed_option(args: Any, name: str, quick: bool, quick_value: float, full_value: float) -> float:
+    """The ``--NAME`` scan speed (m/s) of a reproduction: the option's value, else ``quick_value`` in its quick
+    mode and ``full_value`` otherwise; ``ValueError`` naming the option unless positive."""
     v = getattr(args, name.replace("-", "_"), None)
-    quick = bool(getattr(args, name.rsplit("-", 2)[0].replace("-", "_") + "_quick", False))
     speed = float(v) if v is not None else (quick_value if quick else full_value)
     if not (math.isfinite(speed) and speed > 0):
         raise ValueError(f"--{name}={speed!r}; allowed: a positive speed in m/s")

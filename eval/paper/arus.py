@@ -419,7 +419,7 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     t0 = time.perf_counter()
     quick = bool(getattr(args, "arus_quick", False))
     seed = int(getattr(args, "arus_seed", 0))
-    speed = scan_speed_option(args, "arus-scan-speed", QUICK_SPEED, 0.005)
+    speed = scan_speed_option(args, "arus-scan-speed", quick, QUICK_SPEED, 0.005)
 
     def opt(name: str, quick_v: int, full_v: int) -> int:
         v = getattr(args, name, None)

@@ -412,7 +412,7 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     repeats = int(repeats) if repeats is not None else (2 if quick else 5)
     if repeats < 2:
         raise ValueError(f"--moruss-repeats={repeats!r}; allowed: an integer >= 2 (a consensus needs repeats)")
-    speed = scan_speed_option(args, "moruss-scan-speed", QUICK_SPEED, 0.025)
+    speed = scan_speed_option(args, "moruss-scan-speed", quick, QUICK_SPEED, 0.025)
 
     runs, failed = simulate(subjects, targets, seed, speed)
     rows2, d2 = table_2_rows(runs)
