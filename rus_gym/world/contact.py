@@ -38,12 +38,18 @@ from numpy.typing import NDArray
 from rus_gym.world.probes import ProbeShape
 from rus_gym.world.surface import SurfaceArgs, skin_sample
 
-__all__ = ["IMPEDANCE", "calibrate_tissue", "place_proxies", "respiration_offset", "respiration_scale"]
+__all__ = ["CONTACT_MARGIN", "IMPEDANCE", "calibrate_tissue", "place_proxies", "respiration_offset",
+           "respiration_scale"]
 
 FloatArray = NDArray[np.float64]
 
 IMPEDANCE: Final = 0.05
 """Constant solimp ``d`` of the tissue contact (small: see :func:`calibrate_tissue`)."""
+
+
+CONTACT_MARGIN: Final = 0.001
+"""A face segment whose every face point is more than this (m) above the skin under it is clear of the skin:
+its proxy is parked 1 m below (see :func:`place_proxies`)."""
 
 
 def respiration_offset(amplitude: float, rate: float, t: float) -> float:
@@ -63,6 +69,7 @@ def place_proxies(
     xmat: FloatArray,
     centres: FloatArray,
     samples: FloatArray,
+    face: FloatArray,
     T_bw: FloatArray,
     T_wb: FloatArray,
     surf: SurfaceArgs,
@@ -77,6 +84,12 @@ def place_proxies(
     through the mean skin height, so a flat face pressed into it is indented by exactly the mean of the true
     indentations over the face — the Winkler integral on the curved skin. Convex face (m < 3): the tangent
     plane under the segment centre, where its arc touches.
+
+    A segment none of whose ``face`` points (probe frame, K×n×3: its face, the arc for the convex probe) lies
+    inside the skin — below the skin height at its x, y, with :data:`CONTACT_MARGIN` — cannot touch it and gets
+    a flat proxy 1 m below instead. The plane is unbounded, and the heightmap is a 2.5-D surface: over a cliff in
+    it (the gap between trunk and arm, the couch edge) the fitted plane stands almost vertical and cut a probe
+    that hovered 20-100 mm above every skin point under its face (lifts across the gap met 16-57 N that way).
     """
     for k in range(centres.shape[0]):
         # segment centre in body coordinates
@@ -92,6 +105,21 @@ def place_proxies(
         cy = T_bw[1, 0] * c[0] + T_bw[1, 1] * c[1] + T_bw[1, 2] * c[2] + T_bw[1, 3]
         h, sx, sy = skin_sample(surf, scale, cx, cy)
         m = samples.shape[1]
+        touching = False
+        for i in range(face.shape[1]):
+            for r in range(3):
+                c[r] = (xpos[r] + xmat[3 * r] * face[k, i, 0] + xmat[3 * r + 1] * face[k, i, 1]
+                        + xmat[3 * r + 2] * face[k, i, 2])
+            bx = T_bw[0, 0] * c[0] + T_bw[0, 1] * c[1] + T_bw[0, 2] * c[2] + T_bw[0, 3]
+            by = T_bw[1, 0] * c[0] + T_bw[1, 1] * c[1] + T_bw[1, 2] * c[2] + T_bw[1, 3]
+            bz = T_bw[2, 0] * c[0] + T_bw[2, 1] * c[1] + T_bw[2, 2] * c[2] + T_bw[2, 3]
+            hi, _, _ = skin_sample(surf, scale, bx, by)
+            if bz - hi < CONTACT_MARGIN:
+                touching = True
+                break
+        if not touching:
+            m = 0
+            h, sx, sy = h - 1.0, 0.0, 0.0
         if m >= 3:
             # normal equations of the plane fit, in coordinates relative to the centre
             A = np.zeros((3, 3))

@@ -138,6 +138,16 @@ class Scene:
             self._seg_samples = np.array(
                 [[[x, y, 0.0] for x in np.linspace(a, b, 5) for y in (-el, el)] for a, b in probe.segments]
             )
+        # each segment's face points, for the proxies' touching test: the flat samples; the convex arc (its apex
+        # at the frame origin, the beam along +z) at 9 points along it on both edges across
+        if np.isfinite(probe.radius):
+            el, R = probe.elevation / 2, probe.radius
+            self._seg_face = np.array([
+                [[R * np.sin(t), y, -R * (1.0 - np.cos(t))]
+                 for t in np.linspace(np.arcsin(a / R), np.arcsin(b / R), 9) for y in (-el, el)]
+                for a, b in probe.segments])
+        else:
+            self._seg_face = self._seg_samples
         self._proxy_pos = np.zeros((len(probe.segments), 3))
         self._proxy_quat = np.zeros((len(probe.segments), 4))
         self._hfield = m.hfield("skin").id
@@ -252,6 +262,7 @@ class Scene:
             d.xmat[self._probe_body],
             self._seg_centres,
             self._seg_samples,
+            self._seg_face,
             self.T_body_world,
             self.T_world_body,
             self._surface_args,

@@ -151,3 +151,22 @@ def test_sensor_noise_comes_only_from_the_given_generator() -> None:
     e = np.array([scene.edge_forces(np.random.default_rng(s)) for s in range(200)])
     assert np.all((e >= 0) & (e <= EDGE_SENSOR_RANGE))
     assert np.std(e[:, 0]) > 0.03
+
+
+def test_a_face_hovering_over_a_cliff_in_the_skin_feels_nothing() -> None:
+    # the block's edge at x = 0.115-0.12 m is a 60 mm cliff in the heightmap: the plane fitted under the face centre
+    # there stands almost vertical; a face over it 20 mm above the block top must not touch it, the same face
+    # pressed 4 mm into the top beside the edge must
+    scene = _scene("convex", 1500.0, True)
+    R = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # the array along y, the beam down
+
+    def force_at(x: float, z: float) -> float:
+        scene.reset()
+        T = scene.T_world_body @ transform(R, np.array([x, -0.3, z]))
+        for _ in range(30):
+            scene.set_probe_target(T)
+            scene.step_control_period()
+        return scene.contact_force_normal()
+
+    assert force_at(0.115, 0.08) == 0.0  # 2.4 N before the proxies were parked
+    assert force_at(0.10, 0.056) > 1.0
