@@ -192,7 +192,7 @@ class ForensicTask:
         configurations along it (:func:`rus_gym.envs.plans.moruss.scan_from_base`), once per target and
         placement: the episode's base error moves the base by millimetres, the IK at run time solves from the
         true base."""
-        from rus_gym.envs.plans.moruss import scan_from_base
+        from rus_gym.envs.plans.moruss import face_clearance, face_fits, scan_from_base
 
         key = (target, placement)
         if key not in self.scans:
@@ -200,7 +200,9 @@ class ForensicTask:
             q = sc.q_home.copy()
             q[:3] = q_base
             plan = self.plan(target)
-            self.scans[key] = scan_from_base(sc.kin, q, plan.poses, plan.line, sc.T_world_body[:3, 2], indentation)
+            self.scans[key] = scan_from_base(sc.kin, q, plan.poses, plan.line, sc.T_world_body[:3, 2], indentation,
+                                             fits=face_fits(sc, plan.poses),
+                                             clearance=lambda P: face_clearance(sc, P))
         return self.scans[key]
 
     def grid(self, target: str) -> CoverageGrid:

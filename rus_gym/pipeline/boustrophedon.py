@@ -56,6 +56,7 @@ from rus_gym.geometry import interpolate_transform
 from rus_gym.pipeline._checks import points3, positive
 
 __all__ = [
+    "ARM_RADIUS",
     "LIFT",
     "OVERLAP",
     "SLICE_TOLERANCE",
@@ -64,6 +65,7 @@ __all__ = [
     "boustrophedon_path",
     "lift_transition",
     "line_spacing",
+    "off_arms",
     "outward_normals",
     "target_roi",
     "visible_region",
@@ -208,6 +210,37 @@ class Roi:
         h = self.points @ self.up
         return (np.array([self.lo[0], self.lo[1], float(h.min()) - depth]),
                 np.array([self.hi[0], self.hi[1], float(h.max())]))
+
+
+ARM_RADIUS = 0.055
+"""Radius (m) about the arm's keypoint axis within which :func:`off_arms` takes skin to be the arm's: an adult
+upper arm's radius (4–5 cm) and a margin for the keypoints' error."""
+
+
+def off_arms(skin_points: ArrayLike, keypoints: ArrayLike, radius: float = ARM_RADIUS,
+             from_shoulder: float = 0.4) -> NDArray[np.bool_]:
+    """Mask of the skin points that are not on an arm: farther than ``radius`` from both arms' axes, the COCO-17
+    ``keypoints`` (17×3, same frame; NaN rows: that arm is skipped) from ``from_shoulder`` of the way from the
+    shoulder (5, 6) to the elbow (7, 8), on to the wrist (9, 10) — the shoulder joint lies inside the trunk, so
+    the axis starts at the armpit. An arm lying beside the trunk touches it; sound entering the arm meets the
+    humerus, and a window there "sees" the liver only geometrically (train subjects 2 and 5: paths on the arm,
+    liver coverage 0)."""
+    p = points3(skin_points, "skin_points", 1)
+    k = np.asarray(keypoints, np.float64)
+    if k.shape != (17, 3):
+        raise ValueError(f"keypoints must be the 17×3 COCO-17 keypoints, got shape {k.shape}")
+    r = positive("radius", radius)
+    keep = np.ones(len(p), bool)
+    for s_, e_, w_ in ((5, 7, 9), (6, 8, 10)):
+        S, E, W = k[s_], k[e_], k[w_]
+        if not np.all(np.isfinite(np.concatenate([S, E]))):
+            continue
+        segs = [(S + from_shoulder * (E - S), E)] + ([(E, W)] if np.all(np.isfinite(W)) else [])
+        for a, b in segs:
+            ab = b - a
+            t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+            keep &= np.linalg.norm(p - (a + t[:, None] * ab), axis=1) > r
+    return keep
 
 
 def _main_piece(p: FloatArray, inside: NDArray[np.bool_], vis: NDArray[np.bool_], cell: float = 0.005
@@ -369,15 +402,24 @@ def _frames(P: FloatArray, N: FloatArray, da: FloatArray) -> FloatArray:
 
 def lift_transition(A: FloatArray, B: FloatArray, lift: float = LIFT, spacing: float = 0.001,
                     obstacles: ArrayLike | None = None, up: ArrayLike = (0.0, 0.0, 1.0),
-                    corridor: float = 0.03, inset: float = 0.03) -> FloatArray:
+                    corridor: float = 0.03, inset: float = 0.03, retreat: float = 0.0) -> FloatArray:
     """From pose ``A`` to pose ``B`` off the skin (end poses excluded): straight up by ``lift`` along ``up``, over
     to above ``B`` and straight down onto it, the orientation turning on the way over. With ``obstacles`` (skin
     points, K×3) the way over also runs ``inset`` inside the skin's outline (towards the obstacles' centre, in
     the plane normal to ``up``) and clears, by ``lift``, the highest of them within ``corridor`` of it (a
     chord across a convex body would cut through it). Vertical lifts keep the probe over the skin it left or
-    goes to: a probe on a flank lifted along its beam would hang over the gap beside the body."""
+    goes to: a probe on a flank lifted along its beam would hang over the gap beside the body.
+
+    ``retreat`` (m) first backs the probe off along its beam before it rises, and it lands along ``B``'s beam
+    at the end: on a steep flank a purely vertical move slides the face along the skin and, where the flank
+    bulges out above it, presses it in (a vertical lift off a subject's flank reached the 15 N abort)."""
+    if not (np.isfinite(retreat) and retreat >= 0):
+        raise ValueError(f"retreat={retreat!r}; allowed: a finite distance >= 0 (m)")
     u = _unit(up, "up")
-    Au, Bu = A.copy(), B.copy()
+    Ar, Br = A.copy(), B.copy()
+    Ar[:3, 3] -= A[:3, 2] * retreat
+    Br[:3, 3] -= B[:3, 2] * retreat
+    Au, Bu = Ar.copy(), Br.copy()
     Au[:3, 3] += u * lift
     Bu[:3, 3] += u * lift
     Ai, Bi = Au.copy(), Bu.copy()
@@ -405,7 +447,9 @@ def lift_transition(A: FloatArray, B: FloatArray, lift: float = LIFT, spacing: f
                 T[:3, 3] += max(0.0, h - float(T[:3, 3] @ u)) * u
     Ai[:3, :3], Bi[:3, :3] = A[:3, :3], B[:3, :3]
     out = []
-    for T0, T1 in ((A, Au), (Au, Ai), (Ai, Bi), (Bi, Bu), (Bu, B)):
+    legs = ((A, Ar), (Ar, Au), (Au, Ai), (Ai, Bi), (Bi, Bu), (Bu, Br), (Br, B)) if retreat > 0 else (
+        (A, Au), (Au, Ai), (Ai, Bi), (Bi, Bu), (Bu, B))
+    for T0, T1 in legs:
         dist = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
         if dist < 1e-9 and T0 is not A:
             continue

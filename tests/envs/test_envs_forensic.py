@@ -14,15 +14,21 @@ from rus_gym.envs.base import ActionMode
 from rus_gym.envs.forensic import ForensicEnv
 from rus_gym.errors import DegenerateInputError, UnknownNameError
 from rus_gym.pipeline import forensic_metrics as fm
-from rus_gym.pipeline.boustrophedon import boustrophedon_path, line_spacing, target_roi
+from rus_gym.pipeline.boustrophedon import (
+    boustrophedon_path,
+    lift_transition,
+    line_spacing,
+    off_arms,
+    target_roi,
+)
 from rus_gym.pipeline.reconstruct import VoxelGrid
 
 SUBJECT = subject_ids("test")[0]
 TARGET = "liver"  # the paper's hardest target (Table 3); an episode runs in a few seconds
 
 
-def _run(env, policy_name, seed=0):
-    obs, info0 = env.reset(seed=seed)
+def _run(env, policy_name, seed=0, options=None):
+    obs, info0 = env.reset(seed=seed, options=options)
     u = env.unwrapped
     info0 = {**info0, "goal": u.goal_pose, "base": u.base_pose, "q_base": u.task.scene.q[:3].copy(),
              "b_star": u.task.plan(u.target).b_star.copy(), "base_joints": u._base_joints(u.base_pose)}
@@ -197,6 +203,69 @@ def test_roi_errors_are_clear():
         target_roi(skin, np.zeros((1, 3)), 0.15, skin_normals=normals, d_scan=(0, 0, 1))
 
 
+def test_skin_on_the_arms_is_no_window():
+    """An arm lying against the trunk (a 2.5-D skin without a gap) is told apart by the keypoints' arm axis."""
+    x = np.arange(-0.25, 0.1501, 0.004)
+    X, Y = np.meshgrid(x, np.arange(-0.3, 0.0001, 0.004))
+    Z = np.maximum(np.where(np.abs(X) < 0.15, 0.2 * np.sqrt(np.clip(1 - (X / 0.16) ** 8, 0, 1)), 0.0),
+                   np.where((X > -0.23) & (X < -0.15), 0.09, 0.0))  # a trunk and, touching it, an arm
+    keep = Z > 0.005
+    skin = np.stack([X[keep], Y[keep], Z[keep]], axis=1)
+    kp = np.full((17, 3), np.nan)
+    kp[6], kp[8], kp[10] = [-0.19, 0.1, 0.045], [-0.2, -0.2, 0.045], [-0.2, -0.45, 0.045]  # the right arm's axis
+    free = off_arms(skin, kp)
+    assert not free[(np.abs(skin[:, 0] + 0.2) < 0.02) & (skin[:, 1] < -0.05)].any()  # the arm's top
+    assert free[np.abs(skin[:, 0]) < 0.1].all()  # the trunk's top stays
+    kp[8] = np.nan  # no elbow: that arm is not ruled out
+    assert off_arms(skin, kp).all()
+    with pytest.raises(ValueError, match="keypoints"):
+        off_arms(skin, kp[:10])
+
+
+def test_a_lift_backs_off_along_the_beam_before_it_rises():
+    A = np.eye(4)
+    A[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # beam along +x: a steep flank
+    B = A.copy()
+    B[:3, 3] = [0.0, 0.036, 0.0]
+    tr = lift_transition(A, B, 0.02, 0.001, retreat=0.01)
+    first = tr[:10, :3, 3]
+    np.testing.assert_allclose(first[:, 1:], 0.0, atol=1e-12)  # straight back along −beam …
+    np.testing.assert_allclose(first[-1, 0], -0.01, atol=1e-3)
+    assert tr[:, 2, 3].max() == pytest.approx(0.02)  # … then up
+    np.testing.assert_allclose(tr[-5:, :3, 3][:, 1:], [[0.036, 0.0]] * 5, atol=1e-9)  # lands along B's beam
+    plain = lift_transition(A, B, 0.02, 0.001)
+    assert plain[0, 2, 3] > 0 and np.allclose(plain[0, :2, 3], 0)  # without a retreat: straight up
+    with pytest.raises(ValueError, match="retreat"):
+        lift_transition(A, B, 0.02, 0.001, retreat=-0.01)
+
+
+def test_face_fits_and_clearance_on_a_cliff():
+    """The face sits on smooth skin, not across a cliff (the trunk's edge above the couch); its clearance is its
+    height above the skin."""
+    from types import SimpleNamespace
+
+    from rus_gym.anatomy.volume import HeightMap
+    from rus_gym.envs.plans.moruss import face_clearance, face_fits
+    from rus_gym.world.surface import SkinSurface
+
+    x = np.arange(-0.2, 0.2001, 0.002)
+    y = np.arange(-0.2, 0.2001, 0.002)
+    X, _ = np.meshgrid(x, y)
+    hm = HeightMap(z=np.where(np.abs(X) < 0.1, 0.1, 0.0), x0=-0.2, y0=-0.2, dx=0.002, dy=0.002)
+    scene = SimpleNamespace(T_body_world=np.eye(4), surface=SkinSurface.of(hm))
+
+    def pose(px: float, z: float) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # the beam down, the array along x
+        T[:3, 3] = [px, 0.0, z]
+        return T
+
+    P = np.stack([pose(0.0, 0.1), pose(0.095, 0.1), pose(0.0, 0.12)])
+    assert face_fits(scene, P).tolist() == [True, False, True]  # the second straddles the edge at x = 0.1
+    c = face_clearance(scene, P)
+    assert c[0] == pytest.approx(0.0, abs=1e-9) and c[2] == pytest.approx(0.02, abs=1e-9)
+
+
 # --- metrics -----------------------------------------------------------------------------------------------
 def test_esf_known_answers():
     assert fm.esf([0, 0], [2, 2], [0.5, 0.5], [1.5, 1.5]) == pytest.approx(0.5)
@@ -282,3 +351,20 @@ def test_oracle_registration_plans_on_the_true_structure(moruss):
     x = (plan.b_star[:2] - T[:2, 3]) @ T[:2, 0]
     assert x < -0.3  # the liver lies right of the midline: the right side (body −x)
     assert plan.b_star[1] == pytest.approx(plan.estimate[:, 1].mean(), abs=1e-9)
+
+
+@pytest.mark.slow
+def test_the_papers_scan_runs_to_the_end_and_sees_the_liver_on_train_subjects():
+    """The plan's and scan's failure modes found on train subjects, each one subject: a lift across the gap
+    between trunk and arm (0: 57 N), a line ending at the rim of the reach (1: 8 of 11 lines lost), a path on
+    the arm (2 and 5: liver coverage 0), a vertical lift off a steep flank (5: the 15 N abort). Under the
+    paper's law every scan runs to its end and images a tenth of the liver or more."""
+    env = ForensicEnv(subjects=[0, 1, 2, 5], targets=("liver",), obs_mode="features")
+    try:
+        for sid in (0, 1, 2, 5):
+            _, infos, _, terminated = _run(env, "moruss", options={"subject": sid})
+            assert not terminated, f"subject {sid}: {infos[-1].get('termination')}"
+            assert infos[-1]["progress"] == pytest.approx(1.0, abs=0.01)
+            assert infos[-1]["final_coverage"] > 0.1, f"subject {sid}"
+    finally:
+        env.close()

@@ -20,23 +20,30 @@ Per target structure ``i`` (:data:`TARGETS`):
    lines 36 mm apart (the 45 mm convex face with 20 % overlap). With :data:`REACH_FILTER` (default) the path
    covers only the part of that ROI whose orthogonal probe pose the arm reaches from b* (the CSA's capability
    map): the windows the CSA counted in ``C_i(b*)``, so the whole path is scanned (it was a third of the
-   liver's poses, in broken runs). Skin: ``"atlas"`` — the exploration's body cloud (the paper re-scans the
+   liver's poses, in broken runs) — and, since plan 16, where the probe can also be lifted off (the pose
+   20 mm higher reachable too). Skin: ``"atlas"`` — the exploration's body cloud (the paper re-scans the
    local surface at b*; the exploration cloud stands in for that scan); ``"oracle"`` — the subject's skin
-   surface on a 4 mm grid.
+   surface on a 4 mm grid; either without the skin on the arms (within 55 mm of the keypoints' arm axes,
+   :func:`rus_gym.pipeline.boustrophedon.off_arms`: an arm lying against the trunk "saw" the liver
+   geometrically, and the paths planned over it imaged nothing).
 
 Also stored: the ESF of the (paper's, unfiltered) ROI against the true target (III-A) and the ASSD between the
 estimated and the true structure.
 
 4. **What a base reaches** (:func:`scan_from_base`, not cached on disk: it depends on the base): the plan's
    line poses followed with damped least-squares IK from the base (:func:`track_path`, warm-started along the
-   path: one IK branch), the reachable stretches kept in order and joined by lifts the arm can follow, with
-   the arm's configurations along the result for the environment's run-time IK.
+   path: one IK branch), where the convex face sits on the skin (:func:`face_fits`: not across the gap
+   between trunk and arm), the reachable stretches kept in order, each ending where the probe can still be
+   lifted off, and joined by lifts the arm can follow that back off along the beam first and keep the face
+   off the skin (:func:`face_clearance`), with the arm's configurations along the result for the
+   environment's run-time IK.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,11 +53,12 @@ from numpy.typing import NDArray
 
 from rus_gym.errors import check_choice
 
-__all__ = ["ABDOMINAL", "BASE_CLEARANCE", "IMAGING_DEPTH", "PLAN_VERSION", "REACH_FILTER", "REGISTRATIONS", "TARGETS",
-           "BaseScan", "TargetPlan", "cached_plan", "fixed_base_pose", "oracle_base_pose",
-           "plan_target", "reachable_skin", "scan_from_base", "track_path", "true_structure_points"]
+__all__ = ["ABDOMINAL", "BASE_CLEARANCE", "FACE_FIT_TOL", "IMAGING_DEPTH", "LIFT_RETREAT", "PLAN_VERSION",
+           "REACH_FILTER", "REGISTRATIONS", "TARGETS", "BaseScan", "TargetPlan", "cached_plan", "face_clearance",
+           "face_fits", "fixed_base_pose", "oracle_base_pose", "plan_target", "reachable_skin", "scan_from_base",
+           "track_path", "true_structure_points"]
 
-PLAN_VERSION = "moruss-plan-15"
+PLAN_VERSION = "moruss-plan-16"
 """Bump with any change of the planning stage that changes its output."""
 TARGETS = ("liver", "kidney_right", "kidney_left", "femur_right", "femur_left")
 """The paper's simulation targets (III-A)."""
@@ -175,11 +183,16 @@ def reachable_skin(scene: Any, base_pose: FloatArray, skin: FloatArray, normals:
     """Mask of the world ``skin`` points (outward ``normals``) whose orthogonal probe pose the scene's mobile arm
     reaches from world ``base_pose`` (x, y, yaw) by its capability map
     (:func:`rus_gym.pipeline.csa.reachable_from_base`; 98.6–99.2 % the same verdicts as per-pose IK on the liver
-    plans of test subjects 1100–1101)."""
+    plans of test subjects 1100–1101) — and also lifted by the lift's height (:data:`~rus_gym.pipeline.
+    boustrophedon.LIFT` along the couch normal, plan 16): a line at the rim of the arm's reach cannot be lifted
+    off, and every later line is then left out of the scan (train subject 1: 8 of 11 lines)."""
+    from rus_gym.pipeline.boustrophedon import LIFT
     from rus_gym.pipeline.csa import capability_map, reachable_from_base
 
-    ok, _ = reachable_from_base(capability_map(scene.robot.name), base_pose, skin, -normals)
-    return ok
+    cmap = capability_map(scene.robot.name)
+    ok, _ = reachable_from_base(cmap, base_pose, skin, -normals)
+    lifted, _ = reachable_from_base(cmap, base_pose, skin + LIFT * scene.T_world_body[:3, 2], -normals)
+    return ok & lifted
 
 
 def _point_assd(a: FloatArray, b: FloatArray) -> float:
@@ -202,6 +215,10 @@ def _atlas_inputs(scene: Any, targets: tuple[str, ...]) -> tuple[Any, dict[str, 
     return reg, b, np.asarray(exploration.body_points, np.float64)
 
 
+LIFT_RETREAT = 0.01
+"""How far (m) the episode's lifts back the probe off along its beam before rising and land along it
+(:func:`rus_gym.pipeline.boustrophedon.lift_transition`'s ``retreat``): the flank's lines end on skin sloping
+50-65°, where a vertical lift pressed the face into the flank's bulge above it."""
 SHIPPED_LUT = Path(__file__).with_name("moruss_lut.json")
 """The CSA look-up table of the atlas for :data:`TARGETS`, computed once (``python -m rus_gym.pipeline csa
 --robot ur3_mobile``, the paper's 50 mm floor and 10 mm skin) and shipped: the paper computes it once per
@@ -241,7 +258,12 @@ def plan_target(scene: Any, subject: Any, target: str, registration: str,
                 atlas_inputs: tuple[Any, dict[str, FloatArray], FloatArray] | None = None) -> TargetPlan:
     """Steps 1-3 of the module docstring for one target."""
     from rus_gym.errors import DegenerateInputError
-    from rus_gym.pipeline.boustrophedon import boustrophedon_path, outward_normals, target_roi
+    from rus_gym.pipeline.boustrophedon import (
+        boustrophedon_path,
+        off_arms,
+        outward_normals,
+        target_roi,
+    )
     from rus_gym.pipeline.forensic_metrics import esf
 
     check_choice("target", target, TARGETS)
@@ -260,6 +282,11 @@ def plan_target(scene: Any, subject: Any, target: str, registration: str,
         b_star = b[target]
         normals = outward_normals(skin, up)
         err = _point_assd(estimate, truth)
+    # windows on an arm are no ROI (plan 16): sound entering the arm meets the humerus
+    if scene.keypoints is not None:
+        clear = off_arms(skin, scene.keypoints_world())
+        if clear.sum() >= 3:
+            skin, normals = skin[clear], normals[clear]
     kw = dict(d_scan=d_scan, up=up, max_normal_angle=MAX_NORMAL_ANGLE, half_angle=HALF_ANGLE,
               face_radius=FACE_RADIUS)
     roi = paper_roi = target_roi(skin, estimate, IMAGING_DEPTH, skin_normals=normals, **kw)
@@ -363,17 +390,89 @@ def _runs(line: NDArray[np.int64], good: NDArray[np.bool_], min_run: int) -> lis
     return out
 
 
+FACE_FIT_TOL = 0.008
+"""Largest vertical deviation (m) of the skin under the convex face's footprint from its least-squares plane for
+the face to sit on it (:func:`face_fits`)."""
+
+
+def face_fits(scene: Any, poses: FloatArray, elevation: float = 0.02) -> NDArray[np.bool_]:
+    """Which probe poses (N×4×4, world) put the convex face on skin it can sit on: the skin heights under the
+    face's footprint (5 points along the 45 mm chord × 3 across its ``elevation``) within :data:`FACE_FIT_TOL`
+    of their least-squares plane, and skin (not the couch) under all of them. A smooth flank at the plans'
+    steepest 65° deviates by about 4 mm over the footprint; the gap between trunk and arm, or the body's edge
+    above the couch, by 20-100 mm: a face there straddles the gap and its end presses into the far side (lifts
+    and line ends there reached the 15 N abort)."""
+    P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    u, v = np.meshgrid(np.linspace(-PROBE_WIDTH / 2, PROBE_WIDTH / 2, 5), np.linspace(-elevation / 2,
+                                                                                     elevation / 2, 3))
+    local = np.stack([u.ravel(), v.ravel(), np.zeros(u.size), np.ones(u.size)])  # 4×M, probe frame
+    pts = np.einsum("ij,njk,km->nmi", scene.T_body_world, P, local)[..., :2]  # N×M body x, y
+    h, _, _ = scene.surface.sample(pts[..., 0], pts[..., 1])
+    A = np.stack([np.ones(u.size), u.ravel(), v.ravel()], axis=1)  # the plane in the footprint's coordinates
+    coef, *_ = np.linalg.lstsq(A, h.T, rcond=None)
+    resid = np.abs(h - (A @ coef).T).max(axis=1)
+    return np.asarray((resid <= FACE_FIT_TOL) & (h > 0.005).all(axis=1))
+
+
+def face_clearance(scene: Any, poses: FloatArray, elevation: float = 0.02) -> FloatArray:
+    """Per probe pose (N×4×4, world): the least height (m) of the convex face above the skin — over 9 points
+    along its arc × 3 across its ``elevation``, each against the skin height at its x, y (body frame);
+    negative where the face is in the skin."""
+    _R = FACE_RADIUS
+    P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    t = np.linspace(-np.arcsin(PROBE_WIDTH / (2 * _R)), np.arcsin(PROBE_WIDTH / (2 * _R)), 9)
+    tt, yy = np.meshgrid(t, np.linspace(-elevation / 2, elevation / 2, 3))
+    local = np.stack([_R * np.sin(tt.ravel()), yy.ravel(), -_R * (1 - np.cos(tt.ravel())), np.ones(tt.size)])
+    pts = np.einsum("ij,njk,km->nmi", scene.T_body_world, P, local)[..., :3]
+    h, _, _ = scene.surface.sample(pts[..., 0], pts[..., 1])
+    return np.asarray((pts[..., 2] - h).min(axis=1))
+
+
+def _liftable_end(kin: Any, seg: FloatArray, qs: FloatArray, idx: NDArray[np.int64], cut: int, up: FloatArray,
+                  indentation: float, min_run: int) -> int:
+    """The run ``seg[:cut]`` shortened to end at its last checked pose (``idx``, configurations ``qs``) from
+    which the arm lifts the probe a quarter of :data:`~rus_gym.pipeline.boustrophedon.LIFT` along ``up``: a
+    line that runs out to the rim of the reach, the elbow straight, cannot be lifted off, and every later line
+    would be left out of the scan for want of a lift (train subject 1: 8 of 11 lines). 0 when no such pose
+    leaves ``min_run`` poses."""
+    from rus_gym.pipeline.boustrophedon import LIFT
+    from rus_gym.world import ik_dls
+
+    active = np.ones(kin.nq, bool)
+    active[:3] = False
+    for j in range(len(idx) - 1, -1, -1):
+        i = int(idx[j])
+        if i >= cut:
+            continue
+        if i + 1 < min_run:
+            break
+        T = seg[i].copy()
+        T[:3, 3] += T[:3, 2] * indentation + np.asarray(up, np.float64) * (LIFT / 4)
+        if ik_dls(kin, T, qs[j], max_iter=60, tol_position=2e-3, tol_rotation=np.deg2rad(2.0),
+                  active=active).converged:
+            return i + 1
+    return 0
+
+
 def scan_from_base(kin: Any, q_start: FloatArray, poses: FloatArray, line: NDArray[np.int64], up: FloatArray,
-                   indentation: float = 0.0, min_run: int = 10, spacing: float = 0.001) -> BaseScan:
+                   indentation: float = 0.0, min_run: int = 10, spacing: float = 0.001,
+                   fits: NDArray[np.bool_] | None = None,
+                   clearance: Callable[[FloatArray], FloatArray] | None = None) -> BaseScan:
     """What an episode scans from the base of ``q_start``: the plan's reachable runs (:func:`track_path` over the
     plan), in order, each joined to the last by a lift (:func:`rus_gym.pipeline.boustrophedon.lift_transition`,
-    clearing the path's skin points) that the arm can follow from where the last run left it — 20 mm, else
-    10 mm, else 5 mm high; a run no lift reaches is left out, a run is cut where the arm stops following it —
-    and the arm's configurations along the result. With nothing reachable: the first pose lifted, as a 2-pose
-    hover (the scan images nothing)."""
+    clearing the path's skin points, backing off along the beam by :data:`LIFT_RETREAT` first) that the arm can
+    follow from where the last run left it — 20 mm, else 10 mm, else 5 mm high; a run no lift reaches is left
+    out, a run is cut where the arm stops following it — and the arm's configurations along the result. With
+    nothing reachable: the first pose lifted, as a 2-pose hover (the scan images nothing).
+
+    ``fits``: which poses the face can sit on (:func:`face_fits`; default all); the others are left out as the
+    unreachable ones are. ``clearance``: the face's height above the skin per pose (:func:`face_clearance`);
+    with it a lift must keep the face off the skin once it is :data:`LIFT_RETREAT` from either end."""
     from rus_gym.pipeline.boustrophedon import LIFT, lift_transition
 
     reach, _, _ = track_path(kin, q_start, poses, indentation)
+    if fits is not None:
+        reach &= np.asarray(fits, bool)
     skin = poses[line >= 0, :3, 3][::5]
     pieces: list[FloatArray] = []
     labels: list[NDArray[np.int64]] = []
@@ -395,7 +494,13 @@ def scan_from_base(kin: Any, q_start: FloatArray, poses: FloatArray, line: NDArr
         seg = poses[a:b]
         if pieces:
             for lift in (LIFT, LIFT / 2, LIFT / 4):
-                tr = lift_transition(pieces[-1][-1], seg[0], lift, spacing, obstacles=skin, up=up)
+                tr = lift_transition(pieces[-1][-1], seg[0], lift, spacing, obstacles=skin, up=up,
+                                     retreat=LIFT_RETREAT)
+                if clearance is not None and len(tr):
+                    far = np.minimum(np.linalg.norm(tr[:, :3, 3] - pieces[-1][-1][:3, 3], axis=1),
+                                     np.linalg.norm(tr[:, :3, 3] - seg[0][:3, 3], axis=1)) > LIFT_RETREAT
+                    if far.any() and clearance(tr[far]).min() < 0.0:
+                        continue
                 ok_t, qs_t, idx_t = track_path(kin, q_last, tr, indentation) if len(tr) else (
                     np.ones(0, bool), np.zeros((0, kin.nq)), np.zeros(0, np.int64))
                 if ok_t.all():
@@ -405,6 +510,7 @@ def scan_from_base(kin: Any, q_start: FloatArray, poses: FloatArray, line: NDArr
         ok_s, qs_s, idx_s = track_path(kin, q_last if not pieces else (qs_t[-1] if len(tr) else q_last), seg,
                                        indentation)
         cut = int(np.argmin(ok_s)) if not ok_s.all() else len(seg)
+        cut = _liftable_end(kin, seg, qs_s, idx_s, cut, up, indentation, min_run)
         if cut < min_run:
             continue
         if pieces and len(tr):
