@@ -48,9 +48,12 @@ probe frame, the face's coupling in 8 bins); ``"dict"``: both.
 * ``coverage = w_coverage · 100 · n_new / n_target`` — voxels (2 mm, body frame) of the *true* target newly
   imaged by this frame, coupled and unshadowed (the frame's ground-truth labels and visibility), in
   percentage points of the target's voxels;
-* ``quality = w_quality · q`` — ``q`` the share of the field of view's pixels that are visible (coupled,
-  above the noise floor, not behind bone or gas);
-* ``force = −w_force · min(|f − 2.5 N| / 2.5 N, 1)`` on the path's lines (0 on a lift);
+* ``quality = w_quality · q`` — ``q`` (``info["image_quality"]``) the share of the field of view's pixels that
+  show the *true* target visibly (coupled, above the noise floor, not behind bone or gas): the target seen, not
+  merely a clear frame (``info["visible_fov"]``, the share of all visible pixels, is reported beside it);
+* ``force = −w_force · min(e², 4)``, ``e = (f − 2.5 N) / 2.5 N``, on the path's lines (0 on a lift): quadratic,
+  as the force RMSE the scan is judged by (a linear term capped at 2.5 N let an agent trade large force errors
+  for coverage);
 * ``action = −w_action · ‖a‖²/3``.
 
 ## Starting State
@@ -254,7 +257,8 @@ class ForensicEnv(RusEnv):
     signals: ClassVar[tuple[Signal, ...]] = (
         Signal("coverage", "", "higher", "share of the true target's voxels imaged so far"),
         Signal("new_target_voxels", "", "higher", "target voxels this frame added"),
-        Signal("image_quality", "", "higher", "share of the field of view that is visible"),
+        Signal("image_quality", "", "higher", "share of the field of view showing the true target visibly"),
+        Signal("visible_fov", "", "higher", "share of the field of view that is visible (any tissue)"),
         Signal("force", "N", None, "contact force along the beam"),
         Signal("force_error", "N", "lower", "f − f_target on the path's lines (0 on a lift)"),
         Signal("tilt_in", "rad", None, "in-plane tilt"),
@@ -271,7 +275,8 @@ class ForensicEnv(RusEnv):
         Metric("mean_final_fov_coverage", "C_i (paper)", "", "higher",
                "share of the true target's voxels inside the coupled field of view of the scan (MORUSS's C_i: the "
                "imaged region, without attenuation or shadows)"),
-        Metric("mean_image_quality", "visible field of view", "", "higher", "share of the sector visible"),
+        Metric("mean_image_quality", "visible target in view", "", "higher",
+               "share of the sector showing the true target visibly"),
         Metric("force_rmse", "force error", "N", "lower", "RMS of f − 2.5 N on the path's lines"),
         Metric("mean_esf", "ESF", "", "lower", "ROI encompassment of the true target (≤ 1: enclosed; Table 2)"),
     )
@@ -305,7 +310,7 @@ class ForensicEnv(RusEnv):
         base_yaw_error_deg: float = 1.0,
         w_coverage: float = 1.0,
         w_quality: float = 0.01,
-        w_force: float = 0.01,
+        w_force: float = 0.1,
         w_action: float = 0.005,
         record_frames: bool = False,
         render_mode: str | None = None,
@@ -465,7 +470,7 @@ class ForensicEnv(RusEnv):
             self._frames.append(fr.bmode.copy())
             self._poses.append(T_world_probe @ task.T_probe_image)
         self._column_coupling = reading.coupling.reshape(N_COLUMN_BINS, -1).mean(axis=1)
-        self._quality = float(np.count_nonzero(fr.visible)) / task.fov_pixels
+        self._visible_fov = float(np.count_nonzero(fr.visible)) / task.fov_pixels
         self._new = self._mark_coverage(T_body_probe)
         self._n_filled += self._new
         # the estimated target centroid (registered atlas) in the probe frame
@@ -493,7 +498,9 @@ class ForensicEnv(RusEnv):
         lines = self.task.fov_lines
         coupled = np.append(self._reading.coupling > 0.0, False)  # index −1: outside the sector
         self._n_fov += self._mark(target & coupled[lines], T_body_probe, self._filled_fov)
-        return self._mark(fr.visible & target, T_body_probe, self._filled)
+        seen = fr.visible & target
+        self._quality = float(np.count_nonzero(seen)) / self.task.fov_pixels
+        return self._mark(seen, T_body_probe, self._filled)
 
     def _mark(self, pixels: NDArray[np.bool_], T_body_probe: NDArray[np.float64], filled_grid: NDArray[np.bool_]
               ) -> int:
@@ -521,8 +528,8 @@ class ForensicEnv(RusEnv):
         f = self._reading.force
         book.add("coverage", w["coverage"] * 100.0 * self._new / self._n_target)
         book.add("quality", w["quality"] * self._quality)
-        ferr = min(abs(f - self.f_target) / self.f_target, 1.0) if self._on_line else 0.0
-        book.add("force", -w["force"] * ferr)
+        e = (f - self.f_target) / self.f_target if self._on_line else 0.0
+        book.add("force", -w["force"] * min(e * e, 4.0))
         book.add("action", -w["action"] * float(action @ action) / 3.0)
         self._history.append((f, self._coverage_fraction()))
         info = self._info()
@@ -540,6 +547,7 @@ class ForensicEnv(RusEnv):
             "coverage": self._coverage_fraction(),
             "new_target_voxels": float(self._new),
             "image_quality": self._quality,
+            "visible_fov": self._visible_fov,
             "force": f,
             "force_error": (f - self.f_target) if self._on_line else 0.0,
             "tilt_in": self._cmd.tilt_in,

@@ -93,6 +93,20 @@ def test_coverage_rises_along_the_moruss_scan_and_the_terms_sum_to_the_reward(mo
     assert abs(np.median(f) - 2.5) < 0.75
 
 
+def test_image_quality_is_the_target_seen_not_a_clear_frame(moruss):
+    """``image_quality`` counts the field of view's pixels showing the true target visibly; a clear frame
+    without the target scores 0 (``visible_fov`` reports the clear share)."""
+    _, (_, infos, _, _) = moruss
+    q = np.array([i["image_quality"] for i in infos])
+    fov = np.array([i["visible_fov"] for i in infos])
+    new = np.array([i["new_target_voxels"] for i in infos])
+    assert np.all(q <= fov + 1e-12)
+    assert np.all(q[new > 0] > 0)  # a frame that adds target voxels shows the target
+    clear_no_target = (fov > 0.3) & (q == 0)
+    assert clear_no_target.any()  # clear frames beside the target exist, and score nothing
+    assert q[new > 0].mean() > 3 * q[new == 0].mean()
+
+
 def test_lifting_between_lines_does_not_end_the_episode(moruss):
     _, (_, infos, _, terminated) = moruss
     lifted = [i for i in infos if not i["on_line"] and not i["in_contact"]]
