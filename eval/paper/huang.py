@@ -96,7 +96,7 @@ def _episode(name: str, policy: str, subject: int, seed: int, speed: float) -> d
     while not done:
         action, _ = law.predict(obs)
         obs, _, term, trunc, info = env.step(action)
-        coupling.append(info["image_quality"])
+        coupling.append(info["coupling"])
         done = term or trunc
     return {"env": env, "coupling": float(np.mean(coupling)), "terminated": bool(term), "steps": len(coupling),
             "final": {k: float(v) for k, v in info.items() if k.startswith("final_") or k == "n_frames"}}

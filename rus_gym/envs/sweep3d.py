@@ -43,7 +43,9 @@ frame in 16 bins, and the target coverage so far); ``"dict"``: both.
 * ``coverage = w_coverage · n_new / n_ref`` — target voxels (1 mm, body frame) newly imaged by this frame,
   coupled and unshadowed (ground-truth labels), per ``n_ref`` = one layer of voxels across the face and 1 cm
   deep (what a fully coupled frame adds per voxel of advance over a 1 cm deep target);
-* ``coupling = w_coupling · c̄`` — the frame's mean scanline coupling;
+* ``coupling = w_coupling · c̄`` — the frame's mean scanline coupling (``info["coupling"]``): Huang's aim, a face
+  that couples over its whole width; the image quality of the target itself is ``info["image_quality"]``, the
+  share of the frame showing the target visibly;
 * ``force = −w_force · k/2`` — ``k`` of the two edge sensors outside Huang's working range [1, 8] N;
 * ``action = −w_action · ‖a‖²/3``.
 
@@ -176,7 +178,8 @@ class SweepEnv(RusEnv):
     signals: ClassVar[tuple[Signal, ...]] = (
         Signal("coverage", "", "higher", "share of the target's voxels imaged so far"),
         Signal("new_target_voxels", "", "higher", "target voxels this frame added"),
-        Signal("image_quality", "", "higher", "the frame's mean scanline coupling"),
+        Signal("image_quality", "", "higher", "share of the frame showing the target visibly"),
+        Signal("coupling", "", "higher", "the frame's mean scanline coupling"),
         Signal("force", "N", None, "total contact force"),
         Signal("force_error", "N", None, "mean edge force − f_target"),
         Signal("force_left", "N", None, "left edge sensor"),
@@ -201,7 +204,9 @@ class SweepEnv(RusEnv):
         Metric("mean_n_frames", "frames", "", "higher",
                "tracked frames of the sweep (fewer: it ended early)"),
         Metric("mean_forces_in_range", "both forces in [1, 8] N", "", "higher", "share of steps (Huang II-E)"),
-        Metric("mean_image_quality", "coupling", "", "higher", "mean scanline coupling"),
+        Metric("mean_image_quality", "visible target in view", "", "higher",
+               "share of the frame showing the target visibly (coupled, unshadowed target tissue)"),
+        Metric("mean_coupling", "coupling", "", "higher", "mean scanline coupling"),
     )
     baselines: ClassVar[tuple[Baseline, ...]] = (
         Baseline("two_sensor", "the paper's rule (II-E): both edge forces into the band", ("law_steer", "law_depth")),
@@ -346,6 +351,7 @@ class SweepEnv(RusEnv):
         task: SweepTask = self.task
         fr = self._frame
         seen = fr.visible & task.target_lut[fr.labels]
+        self._quality = float(np.count_nonzero(seen)) / seen.size
         T = T_body_probe @ task.T_probe_image
         n_new = mark_voxels(seen, T, task.pixel, np.asarray(task.grid_origin, np.float64), VOXEL,
                             task.target_voxels, self._filled)
@@ -396,7 +402,8 @@ class SweepEnv(RusEnv):
         return {
             "coverage": self._coverage_fraction(),
             "new_target_voxels": float(self._new),
-            "image_quality": float(self._reading.coupling.mean()),
+            "image_quality": self._quality,
+            "coupling": float(self._reading.coupling.mean()),
             "force": self._reading.force,
             # the force law's error: the mean edge force against the target (as Tang's force_error is)
             "force_error": float(edges.mean()) - self.f_target,

@@ -60,7 +60,7 @@ def test_the_two_sensor_rule_balances_the_sensors_and_fits_the_probe_better_than
     for name, (_, infos) in episodes.items():
         left = np.array([i["force_left"] for i in infos])
         right = np.array([i["force_right"] for i in infos])
-        stats[name] = {"coupling": np.mean([i["image_quality"] for i in infos]),
+        stats[name] = {"coupling": np.mean([i["coupling"] for i in infos]),
                        # relative imbalance of the edge forces, |L − R| / (L + R)
                        "imbalance": np.mean(np.abs(left - right) / np.maximum(left + right, 1e-3)),
                        "max_force": max(i["force"] for i in infos)}
@@ -93,3 +93,18 @@ def test_tracked_frames_place_the_pixels_where_the_simulator_imaged_them(episode
     grid = VoxelGrid.around(frames, 0.001)
     vol = reconstruct_pnn(frames, grid)
     assert empty_fraction(vol) < 0.9
+
+
+def test_image_quality_is_the_target_seen_and_coupling_is_reported_beside_it(episodes):
+    """``image_quality`` is the share of the frame's pixels that show the target visibly (the frame's labels and
+    visibility), not the face's coupling, which ``coupling`` reports."""
+    env, infos = episodes["two_sensor"]
+    u = env.unwrapped
+    fr = u._frame
+    seen = fr.visible & u.task.target_lut[fr.labels]
+    assert infos[-1]["image_quality"] == pytest.approx(seen.mean())
+    q = np.array([i["image_quality"] for i in infos])
+    c = np.array([i["coupling"] for i in infos])
+    new = np.array([i["new_target_voxels"] for i in infos])
+    assert np.all(q[new > 0] > 0) and np.all(q <= 1.0)
+    assert abs(q.mean() - c.mean()) > 0.1  # two measures, not one
