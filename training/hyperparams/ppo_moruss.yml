@@ -21,4 +21,4 @@ RusForensic-v0:
   policy_kwargs:
     net_arch: {pi: [64, 64], vf: [64, 64]}
     activation_fn: Tanh
-    log_std_init: -2.3
+    log_std_init: -1.6
