@@ -1,8 +1,9 @@
-# PPO for RusForensic-v0 on features, residual on MORUSS's P force law at 2.5 N (issue #16): the shipped agent's
-# run. Against ppo.yml's shared scanning entry: exploration starts small (log_std_init −2.3, σ ≈ 0.1 of the
-# action range: 1 mm of the 10 mm depth range, 0.1° of tilt per step). σ = 0.3 on the depth presses the probe
-# past the 15 N abort within 2–300 steps on train subjects 0–2; σ = 0.1 scans the whole path. Episodes are
-# one target's boustrophedon (750–3,800 steps), so an update holds about two of them.
+# PPO for RusForensic-v0 on features, residual on MORUSS's P force law at 2.5 N (issue #16). Against ppo.yml's
+# shared scanning entry: exploration starts small, log_std_init −1.6 (σ ≈ 0.2 of the action range: 2 mm of the
+# 10 mm depth range — a momentary offset, 3 N at 1.5 N/mm, far from the 15 N abort — and 0.2° of tilt per
+# step). σ = 0.3 pressed the probe past the 15 N abort within 2–300 steps on train subjects 0–2; σ = 0.1 never
+# fanned far enough to find the coverage that fanning gives. Episodes are one target's boustrophedon (750–3,800
+# steps), so an update holds about two of them.
 RusForensic-v0:
   n_timesteps: 200000
   n_envs: 2
