@@ -44,7 +44,7 @@ from rus_gym.world.controllers import (
     ik_dls,
 )
 from rus_gym.world.kinematics import RobotKinematics
-from rus_gym.world.probes import ProbeShape
+from rus_gym.world.probes import ProbeShape, face_points
 from rus_gym.world.rendering import SceneRenderer
 from rus_gym.world.robots import RobotSpec
 from rus_gym.world.sensors import ProbeSensors
@@ -138,13 +138,13 @@ class Scene:
             self._seg_samples = np.array(
                 [[[x, y, 0.0] for x in np.linspace(a, b, 5) for y in (-el, el)] for a, b in probe.segments]
             )
-        # each segment's face points, for the proxies' touching test: the flat samples; the convex arc (its apex
-        # at the frame origin, the beam along +z) at 9 points along it on both edges across
+        # each segment's face points, for the proxies' touching test: the flat samples; the convex arc
+        # (face_points, 9 along it) on both edges across
         if np.isfinite(probe.radius):
-            el, R = probe.elevation / 2, probe.radius
+            el = probe.elevation / 2
+            arc = face_points(probe, 9)
             self._seg_face = np.array([
-                [[R * np.sin(t), y, -R * (1.0 - np.cos(t))]
-                 for t in np.linspace(np.arcsin(a / R), np.arcsin(b / R), 9) for y in (-el, el)]
+                [p + np.array([0.0, y, 0.0]) for p in arc if a - 1e-12 <= p[0] <= b + 1e-12 for y in (-el, el)]
                 for a, b in probe.segments])
         else:
             self._seg_face = self._seg_samples

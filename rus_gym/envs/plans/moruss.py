@@ -395,6 +395,16 @@ FACE_FIT_TOL = 0.008
 the face to sit on it (:func:`face_fits`)."""
 
 
+def _skin_under(scene: Any, poses: FloatArray, local: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Probe-frame points ``local`` (M×3) under each world pose (N×4×4) in the body frame (N×M×3), and the skin
+    height at each one's x, y (N×M)."""
+    P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    hom = np.vstack([np.asarray(local, np.float64).T, np.ones(len(local))])  # 4×M
+    pts = np.einsum("ij,njk,km->nmi", scene.T_body_world, P, hom)[..., :3]
+    h, _, _ = scene.surface.sample(pts[..., 0], pts[..., 1])
+    return pts, h
+
+
 def face_fits(scene: Any, poses: FloatArray, elevation: float = 0.02) -> NDArray[np.bool_]:
     """Which probe poses (N×4×4, world) put the convex face on skin it can sit on: the skin heights under the
     face's footprint (5 points along the 45 mm chord × 3 across its ``elevation``) within :data:`FACE_FIT_TOL`
@@ -402,12 +412,9 @@ def face_fits(scene: Any, poses: FloatArray, elevation: float = 0.02) -> NDArray
     steepest 65° deviates by about 4 mm over the footprint; the gap between trunk and arm, or the body's edge
     above the couch, by 20-100 mm: a face there straddles the gap and its end presses into the far side (lifts
     and line ends there reached the 15 N abort)."""
-    P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
     u, v = np.meshgrid(np.linspace(-PROBE_WIDTH / 2, PROBE_WIDTH / 2, 5), np.linspace(-elevation / 2,
                                                                                      elevation / 2, 3))
-    local = np.stack([u.ravel(), v.ravel(), np.zeros(u.size), np.ones(u.size)])  # 4×M, probe frame
-    pts = np.einsum("ij,njk,km->nmi", scene.T_body_world, P, local)[..., :2]  # N×M body x, y
-    h, _, _ = scene.surface.sample(pts[..., 0], pts[..., 1])
+    _, h = _skin_under(scene, poses, np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], axis=1))
     A = np.stack([np.ones(u.size), u.ravel(), v.ravel()], axis=1)  # the plane in the footprint's coordinates
     coef, *_ = np.linalg.lstsq(A, h.T, rcond=None)
     resid = np.abs(h - (A @ coef).T).max(axis=1)
@@ -416,15 +423,13 @@ def face_fits(scene: Any, poses: FloatArray, elevation: float = 0.02) -> NDArray
 
 def face_clearance(scene: Any, poses: FloatArray, elevation: float = 0.02) -> FloatArray:
     """Per probe pose (N×4×4, world): the least height (m) of the convex face above the skin — over 9 points
-    along its arc × 3 across its ``elevation``, each against the skin height at its x, y (body frame);
-    negative where the face is in the skin."""
-    _R = FACE_RADIUS
-    P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
-    t = np.linspace(-np.arcsin(PROBE_WIDTH / (2 * _R)), np.arcsin(PROBE_WIDTH / (2 * _R)), 9)
-    tt, yy = np.meshgrid(t, np.linspace(-elevation / 2, elevation / 2, 3))
-    local = np.stack([_R * np.sin(tt.ravel()), yy.ravel(), -_R * (1 - np.cos(tt.ravel())), np.ones(tt.size)])
-    pts = np.einsum("ij,njk,km->nmi", scene.T_body_world, P, local)[..., :3]
-    h, _, _ = scene.surface.sample(pts[..., 0], pts[..., 1])
+    along its arc (:func:`rus_gym.world.probes.face_points`) × 3 across its ``elevation``, each against the
+    skin height at its x, y (body frame); negative where the face is in the skin."""
+    from rus_gym.world.probes import face_points
+
+    local = np.array([p + np.array([0.0, y, 0.0]) for y in np.linspace(-elevation / 2, elevation / 2, 3)
+                      for p in face_points("convex", 9)])
+    pts, h = _skin_under(scene, poses, local)
     return np.asarray((pts[..., 2] - h).min(axis=1))
 
 
