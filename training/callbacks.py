@@ -234,8 +234,10 @@ class ResumableEvalCallback(EvalCallback):
         except _EvaluationAborted:
             return False
 
-    def restore(self) -> None:
-        """Read the earlier evaluations from :attr:`log_path` ``.npz``, if the file exists."""
+    def restore(self, since: int | None = None) -> None:
+        """Read the earlier evaluations from :attr:`log_path` ``.npz``, if the file exists; the best mean reward
+        to beat is the best of those after timestep ``since`` (a fine-tuning resume changed the task there: the
+        evaluations before it scored another task)."""
         if self.log_path is None:
             return
         path = Path(f"{self.log_path}.npz")
@@ -248,8 +250,9 @@ class ResumableEvalCallback(EvalCallback):
                 self.evaluations_length = [list(map(int, r)) for r in data["ep_lengths"]]
         except (OSError, KeyError, ValueError) as e:
             raise CorruptFileError(f"evaluations={str(path)!r} cannot be read: {e}") from e
-        if self.evaluations_results:
-            self.best_mean_reward = max(float(np.mean(r)) for r in self.evaluations_results)
+        scores = [float(np.mean(r)) for t, r in zip(self.evaluations_timesteps, self.evaluations_results)
+                  if since is None or t > since]
+        self.best_mean_reward = max(scores) if scores else -np.inf
 
 
 class SaveVecNormalize(BaseCallback):

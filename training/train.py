@@ -25,6 +25,13 @@ SIGINT and SIGTERM stop training at the next env step and save a checkpoint (exi
 ``--resume DIR`` continues from the latest checkpoint with the same configuration and the remaining
 timesteps (``--timesteps`` may raise the total). A model file runs code when it is loaded: resume
 only runs you trust.
+
+Fine-tuning (a curriculum): ``--resume DIR --timesteps N --env-kwargs k:v …`` continues the run on a changed
+task — the given env kwargs are merged over the run's (``obs_mode`` cannot change: it fixes the observation space).
+The resume's line in ``config.yaml`` records the kwargs before and after, and ``best_model.zip`` is chosen again
+from the evaluations after the change (earlier ones scored another task and stay in ``eval/evaluations.npz``)::
+
+    python -m training.train --resume runs/forensic --timesteps 900000 --env-kwargs targets:liver
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ import signal
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -168,7 +175,6 @@ def resume_config(args: argparse.Namespace) -> TrainConfig:
         for n in (
             "algo",
             "env",
-            "env_kwargs",
             "hyperparams",
             "n_envs",
             "seed",
@@ -186,8 +192,35 @@ def resume_config(args: argparse.Namespace) -> TrainConfig:
             f"allowed with --resume: {', '.join('--' + n for n in _RESUMABLE_OVERRIDES)}"
         )
     config = read_config(run_dir)
-    overrides = {n: getattr(args, n) for n in _RESUMABLE_OVERRIDES if getattr(args, n) is not None}
+    overrides: dict[str, Any] = {n: getattr(args, n) for n in _RESUMABLE_OVERRIDES if getattr(args, n) is not None}
+    if args.env_kwargs is not None:
+        overrides["env_kwargs"] = fine_tuned_env_kwargs(config, parse_env_kwargs(args.env_kwargs))
     return replace(config, out=str(run_dir.resolve()), **overrides)
+
+
+def fine_tuned_env_kwargs(config: TrainConfig, changes: Mapping[str, Any]) -> dict[str, Any]:
+    """The run's env kwargs with ``changes`` merged over them (``--resume DIR --env-kwargs …``); ``obs_mode``
+    must stay as it is (the model's observation space)."""
+    before = thaw(config.env_kwargs)
+    after = {**before, **thaw(dict(changes))}
+    old_mode, new_mode = obs_mode_of(config.env_id, before), obs_mode_of(config.env_id, after)
+    if new_mode != old_mode:
+        raise ValueError(
+            f"env_kwargs obs_mode={new_mode!r} cannot change on --resume (the run's model observes {old_mode!r}); "
+            "allowed: any other env kwarg, or a new run"
+        )
+    check_env_kwargs(config.env_id, after)
+    return after
+
+
+def task_changed_at(run_dir: str | Path) -> int | None:
+    """The timestep of the run's last fine-tuning resume (one that changed the env kwargs), or ``None``."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        return None
+    doc = yaml.safe_load(path.read_text()) or {}
+    changed = [r["num_timesteps"] for r in doc.get("resumes") or [] if r.get("env_kwargs_changed")]
+    return int(changed[-1]) if changed else None
 
 
 def read_config(run_dir: str | Path) -> TrainConfig:
@@ -223,16 +256,18 @@ def write_config(config: TrainConfig, argv: Sequence[str], resumed_from: Checkpo
         }
     else:
         doc = yaml.safe_load(path.read_text())
+        before = dict(doc["config"].get("env_kwargs") or {})
         doc["config"] = config.to_dict()
-        doc.setdefault("resumes", []).append(
-            {
-                "time": _now(),
-                "command": command,
-                "checkpoint": resumed_from.model.name,
-                "num_timesteps": resumed_from.steps,
-                **_provenance(),
-            }
-        )
+        after = dict(doc["config"].get("env_kwargs") or {})
+        record: dict[str, Any] = {
+            "time": _now(),
+            "command": command,
+            "checkpoint": resumed_from.model.name,
+            "num_timesteps": resumed_from.steps,
+        }
+        if after != before:
+            record["env_kwargs_changed"] = {"before": before, "after": after}
+        doc.setdefault("resumes", []).append({**record, **_provenance()})
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
@@ -345,7 +380,7 @@ def build_callbacks(
             callback_on_new_best=SaveVecNormalize(out / "best_vecnormalize.pkl"),
             stop=stop,
         )
-        evaluator.restore()
+        evaluator.restore(since=task_changed_at(out))
         callbacks.append(evaluator)
     calls_done = int(model.num_timesteps) // config.n_envs
     for cb in callbacks:

@@ -84,6 +84,13 @@ def test_resumable_eval_callback_continues_the_log(tmp_path: Path) -> None:
     model.learn(1, callback=cb, reset_num_timesteps=False)
     with np.load(tmp_path / "evaluations.npz") as data:
         assert list(data["timesteps"][:2]) == [10, 20] and len(data["timesteps"]) > 2
+    fine_tuned = ResumableEvalCallback(env, log_path=str(tmp_path), verbose=0)
+    fine_tuned.restore(since=10)  # the task changed at 10: only the evaluation at 20 scored the new one
+    assert fine_tuned.evaluations_timesteps[:2] == [10, 20]
+    assert fine_tuned.best_mean_reward == pytest.approx(-2.0)
+    fresh = ResumableEvalCallback(env, log_path=str(tmp_path), verbose=0)
+    fresh.restore(since=int(fresh_max := max(fine_tuned.evaluations_timesteps)))
+    assert fresh.best_mean_reward == -np.inf, fresh_max  # nothing after the change yet: any model is the best
     (tmp_path / "evaluations.npz").write_bytes(b"garbage")
     from rus_gym.errors import CorruptFileError
 

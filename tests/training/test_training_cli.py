@@ -304,6 +304,42 @@ def test_resume_refuses_conflicting_options_and_new_run_refuses_existing_dir(tmp
         main(["--resume", str(tmp_path / "nothing")])
 
 
+def test_resume_with_env_kwargs_fine_tunes_on_the_changed_task(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    args = ["--algo", "ppo", "--env", "Pendulum-v1", "--env-kwargs", "g:9.81", "--timesteps", "64",
+            "--n-envs", "1", "--vec", "dummy", "--hyperparams", str(_tiny_ppo(tmp_path)), "--eval-freq", "32",
+            "--eval-episodes", "1", "--out", str(run_dir), "--no-progress"]
+    assert main(args) == 0
+    best_before = (run_dir / "best_model.zip").stat().st_mtime_ns
+    assert main(["--resume", str(run_dir), "--timesteps", "128", "--env-kwargs", "g:3.7", "--no-progress"]) == 0
+    doc = yaml.safe_load((run_dir / "config.yaml").read_text())
+    assert doc["config"]["env_kwargs"] == {"g": 3.7}
+    (record,) = doc["resumes"]
+    assert record["num_timesteps"] == 64
+    assert record["env_kwargs_changed"] == {"before": {"g": 9.81}, "after": {"g": 3.7}}
+    with np.load(run_dir / "eval" / "evaluations.npz") as data:
+        assert list(data["timesteps"]) == [32, 64, 96, 128]  # the log goes on across the change
+    # the first evaluation after the change beats nothing earlier: best_model.zip is of the new task
+    assert (run_dir / "best_model.zip").stat().st_mtime_ns > best_before
+    assert main(["--resume", str(run_dir), "--timesteps", "160", "--no-progress"]) == 0
+    assert "env_kwargs_changed" not in yaml.safe_load((run_dir / "config.yaml").read_text())["resumes"][-1]
+
+
+def test_resume_refuses_a_changed_obs_mode(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from training.train import fine_tuned_env_kwargs, read_config
+
+    run_dir = tmp_path / "run"
+    assert main(["--algo", "ppo", "--env", "Pendulum-v1", "--timesteps", "32", "--n-envs", "1", "--vec", "dummy",
+                 "--hyperparams", str(_tiny_ppo(tmp_path)), "--eval-freq", "0", "--out", str(run_dir),
+                 "--no-progress"]) == 0
+    config = replace(read_config(run_dir), env_id="TrainingTinyDict-v0", env_kwargs={"obs_mode": "dict"})
+    assert fine_tuned_env_kwargs(config, {"subjects": [1, 2]}) == {"obs_mode": "dict", "subjects": [1, 2]}
+    with pytest.raises(ValueError, match="obs_mode='features' cannot change on --resume"):
+        fine_tuned_env_kwargs(config, {"obs_mode": "features"})
+
+
 def _tiny_ppo(tmp_path: Path) -> Path:
     path = tmp_path / "tiny.yml"
     path.write_text(
