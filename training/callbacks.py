@@ -234,10 +234,11 @@ class ResumableEvalCallback(EvalCallback):
         except _EvaluationAborted:
             return False
 
-    def restore(self, since: int | None = None) -> None:
+    def restore(self, since: int | None = None, until: int | None = None) -> None:
         """Read the earlier evaluations from :attr:`log_path` ``.npz``, if the file exists; the best mean reward
         to beat is the best of those after timestep ``since`` (a fine-tuning resume changed the task there: the
-        evaluations before it scored another task)."""
+        evaluations before it scored another task). Evaluations after ``until`` (the checkpoint resumed from)
+        are dropped: a resume from an earlier checkpoint discards the run's later steps, and their scores."""
         if self.log_path is None:
             return
         path = Path(f"{self.log_path}.npz")
@@ -250,6 +251,11 @@ class ResumableEvalCallback(EvalCallback):
                 self.evaluations_length = [list(map(int, r)) for r in data["ep_lengths"]]
         except (OSError, KeyError, ValueError) as e:
             raise CorruptFileError(f"evaluations={str(path)!r} cannot be read: {e}") from e
+        if until is not None:
+            keep = [i for i, t in enumerate(self.evaluations_timesteps) if t <= until]
+            self.evaluations_timesteps = [self.evaluations_timesteps[i] for i in keep]
+            self.evaluations_results = [self.evaluations_results[i] for i in keep]
+            self.evaluations_length = [self.evaluations_length[i] for i in keep]
         scores = [float(np.mean(r)) for t, r in zip(self.evaluations_timesteps, self.evaluations_results)
                   if since is None or t > since]
         self.best_mean_reward = max(scores) if scores else -np.inf

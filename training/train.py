@@ -380,7 +380,7 @@ def build_callbacks(
             callback_on_new_best=SaveVecNormalize(out / "best_vecnormalize.pkl"),
             stop=stop,
         )
-        evaluator.restore(since=task_changed_at(out))
+        evaluator.restore(since=task_changed_at(out), until=int(model.num_timesteps))
         callbacks.append(evaluator)
     calls_done = int(model.num_timesteps) // config.n_envs
     for cb in callbacks:

@@ -22,7 +22,11 @@ warm-started on that IK branch and solves from the true base). Between stretches
 20 mm and moves over (no force law there, except backing off an unplanned contact; lost contact does not
 end the episode). The agent fans the probe in
 and out of plane and offsets its depth on top of the law (``action_mode="residual"``) or instead of it
-(``"absolute"``) — the paper's outlook (IV-C: "adaptive probe orientation to optimize acoustic windows").
+(``"absolute"``) — the paper's outlook (IV-C: "adaptive probe orientation to optimize acoustic windows") — on the
+path's lines. A lift is the plan's: its clearance was checked for the upright probe
+(:func:`~rus_gym.envs.plans.moruss.scan_from_base`), so there the tilts return to zero at the tilt rate limit and the
+agent's depth offset is not applied (a probe held at −13°/−15° through a lift landed its face edge on the next
+line's skin and hit the 15 N abort).
 
 ## Action Space
 ``Box(-1, 1, (3,), float32)``, scaled inside the env:
@@ -34,7 +38,8 @@ and out of plane and offsets its depth on top of the law (``action_mode="residua
 | 2 | depth offset along the beam (positive presses) | −max_depth_mm | +max_depth_mm | mm |
 
 Accumulated tilts are limited to ±``max_tilt_deg``. In residual mode the force law's accumulated depth offset
-is added to index 2.
+is added to index 2. On a lift between lines (``on_line`` 0) the action is not applied: the tilts return towards
+zero by ``max_tilt_step_deg`` per step and the depth is the law's.
 
 ## Observation Space
 ``"image"``: ``Box(0, 255, (1, 128, 128), uint8)`` (the B-mode frame); ``"features"``: :data:`FEATURES`
@@ -515,7 +520,13 @@ class ForensicEnv(RusEnv):
 
     def _step_task(self, action: NDArray[np.float64], book: RewardBook) -> dict[str, Any]:
         residual = self.action_mode is ActionMode.RESIDUAL
-        self._cmd.apply(action, 0.0, -self._law_depth, residual)
+        if self._on_line:
+            self._cmd.apply(action, 0.0, -self._law_depth, residual)
+        else:  # a lift: the plan's upright probe (its clearance was checked for it), back at the tilt rate limit
+            cmd = self._cmd
+            cmd.tilt_in -= float(np.clip(cmd.tilt_in, -cmd.max_tilt_step, cmd.max_tilt_step))
+            cmd.tilt_out -= float(np.clip(cmd.tilt_out, -cmd.max_tilt_step, cmd.max_tilt_step))
+            cmd.depth = self._law_depth
         self._follower.advance()
         sc = self.task.scene
         # warm-start the period's IK on the branch the planned configurations follow (a DLS step from wherever

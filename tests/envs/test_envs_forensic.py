@@ -115,6 +115,39 @@ def test_lifting_between_lines_does_not_end_the_episode(moruss):
     assert infos[-1]["progress"] == pytest.approx(1.0, abs=0.01)
 
 
+def test_a_lift_brings_the_probe_upright_and_ignores_the_action(moruss):
+    """The agent tilts and presses on the lines only: on a lift (planned for the upright probe) the tilts fall
+    back by the tilt rate limit per step and the depth is the law's, whatever the action."""
+    env = moruss[0]
+    _, info = env.reset(seed=2)
+    step = env._cmd.max_tilt_step
+    rows = []
+    while True:
+        on_line, law = info["on_line"], env._law_depth
+        hold = abs(info["tilt_in"]) >= np.deg2rad(6.0)
+        a = np.array([0.0 if hold else 1.0, 0.0 if hold else -1.0, 0.3])
+        _, _, term, trunc, info = env.step(a)
+        rows.append((on_line, info["tilt_in"], info["tilt_out"], info["depth_offset"], law))
+        after = next((i for i, row in enumerate(reversed(rows)) if not row[0]), len(rows))
+        if term or trunc or (after >= 8 and after < len(rows)):
+            break  # 8 steps on the line after the first lift
+    r = np.array(rows)
+    lift = r[:, 0] == 0
+    assert lift.any() and (~lift).any() and not term
+    on = r[~lift]
+    assert np.all(on[:, 3] == pytest.approx(on[:, 4] + 0.3 * env.max_depth, abs=1e-12))  # lines: law + action
+    assert np.all(r[lift, 3] == r[lift, 4])  # lifts: the law's depth alone
+    first, last = int(np.argmax(lift)), len(r) - 1 - int(np.argmax(lift[::-1]))
+    assert lift[first : last + 1].all() and last - first > 8  # one lift, longer than the way back upright
+    prev = r[first - 1, 1:3]
+    assert np.abs(prev).min() >= np.deg2rad(6.0) - step  # tilted when the lift began
+    for k in range(first, last + 1):
+        prev = prev - np.clip(prev, -step, step)
+        assert r[k, 1:3] == pytest.approx(prev, abs=1e-12)
+    assert np.all(r[last, 1:3] == 0.0)  # upright at the end of the lift
+    assert np.abs(r[-1, 1:3]).min() >= np.deg2rad(6.0) - step  # and tilted again on the next line
+
+
 def test_fixed_left_and_right_change_the_base_pose_and_the_coverage(fixed, moruss):
     envL, (i0L, infL, _, _) = fixed["fixed_left"]
     envR, (i0R, infR, _, _) = fixed["fixed_right"]

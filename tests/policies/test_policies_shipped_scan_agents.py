@@ -12,7 +12,9 @@ from policies import zoo
 
 pytestmark = pytest.mark.slow
 
-# env id → (baseline, env kwargs, measure the agent must raise on every subject, guards: measure → (kind, value))
+# env id → (baseline, env kwargs, measure the agent must raise on every subject, guards: measure → (kind, value)):
+# "max" bounds the agent's value; "not_below_baseline" / "not_above_baseline" allow it to trail the baseline's
+# value on that subject by at most ``value``
 CASES: dict[str, tuple[str, dict[str, Any], str, dict[str, tuple[str, float]]]] = {
     "RusSweep3D-v0": ("two_sensor", {}, "mean_forces_in_range",
                       {"mean_final_dice": ("not_below_baseline", 0.0), "mean_final_empty_fraction": ("max", 0.005),
@@ -41,5 +43,8 @@ def test_shipped_agent_beats_the_papers_rule_on_every_subject(env_id: str) -> No
         for key, (kind, value) in guards.items():
             if kind == "max":
                 assert agent[sid][key] <= value, (sid, key)
+            elif kind == "not_below_baseline":
+                assert agent[sid][key] >= base[sid][key] - value - 1e-9, (sid, key)
             else:
-                assert agent[sid][key] >= base[sid][key] - 1e-9, (sid, key)
+                assert kind == "not_above_baseline", kind
+                assert agent[sid][key] <= base[sid][key] + value + 1e-9, (sid, key)

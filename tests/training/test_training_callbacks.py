@@ -91,6 +91,10 @@ def test_resumable_eval_callback_continues_the_log(tmp_path: Path) -> None:
     fresh = ResumableEvalCallback(env, log_path=str(tmp_path), verbose=0)
     fresh.restore(since=int(fresh_max := max(fine_tuned.evaluations_timesteps)))
     assert fresh.best_mean_reward == -np.inf, fresh_max  # nothing after the change yet: any model is the best
+    earlier = ResumableEvalCallback(env, log_path=str(tmp_path), verbose=0)
+    earlier.restore(until=15)  # resumed from the checkpoint at 15: the evaluation at 20 was of a discarded future
+    assert earlier.evaluations_timesteps == [10] and earlier.best_mean_reward == pytest.approx(-6.0)
+    assert len(earlier.evaluations_results) == len(earlier.evaluations_length) == 1
     (tmp_path / "evaluations.npz").write_bytes(b"garbage")
     from rus_gym.errors import CorruptFileError
 
