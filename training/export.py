@@ -113,20 +113,21 @@ def _meta(run_dir: Path, doc: dict[str, Any], model_file: Path, which: str) -> d
     model = load_file(model_file)
     best = None
     eval_file = run_dir / "eval" / "evaluations.npz"
+    fine_tuned = [r for r in doc.get("resumes") or [] if r.get("env_kwargs_changed")]
+    since = int(fine_tuned[-1]["num_timesteps"]) if fine_tuned else -1
     if eval_file.is_file():
         with np.load(eval_file) as data:
-            means = data["results"].mean(axis=1)
+            keep = data["timesteps"] > since  # the evaluations of the task the model was last trained on
+            means, steps = data["results"][keep].mean(axis=1), data["timesteps"][keep]
             if len(means):
-                best = {
-                    "mean_reward": float(means.max()),
-                    "timesteps": int(data["timesteps"][int(means.argmax())]),
-                }
+                best = {"mean_reward": float(means.max()), "timesteps": int(steps[int(means.argmax())])}
     return {
         "algo": config["algo"],
         "env_id": config["env_id"],
         "env_kwargs": config["env_kwargs"],
         "command": shlex.join(doc["command"]),
         "resume_commands": [shlex.join(r["command"]) for r in doc.get("resumes", [])],
+        "fine_tuning": [{"num_timesteps": r["num_timesteps"], **r["env_kwargs_changed"]} for r in fine_tuned],
         "observation_space": str(model.observation_space),
         "action_space": str(model.action_space),
         "policy": config["hyperparams"]["policy"],

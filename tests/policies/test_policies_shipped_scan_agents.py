@@ -19,6 +19,9 @@ CASES: dict[str, tuple[str, dict[str, Any], str, dict[str, tuple[str, float]]]] 
     "RusSweep3D-v0": ("two_sensor", {}, "mean_forces_in_range",
                       {"mean_final_dice": ("not_below_baseline", 0.0), "mean_final_empty_fraction": ("max", 0.005),
                        "terminated": ("max", 0.0)}),
+    # the liver, the target issue #16 names; force RMSE within 0.1 N of the law's on each subject, no abort
+    "RusForensic-v0": ("moruss", {"targets": "liver"}, "mean_final_coverage",
+                       {"force_rmse": ("not_above_baseline", 0.1), "terminated": ("max", 0.0)}),
 }
 
 

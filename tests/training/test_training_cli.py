@@ -321,6 +321,11 @@ def test_resume_with_env_kwargs_fine_tunes_on_the_changed_task(tmp_path: Path) -
         assert list(data["timesteps"]) == [32, 64, 96, 128]  # the log goes on across the change
     # the first evaluation after the change beats nothing earlier: best_model.zip is of the new task
     assert (run_dir / "best_model.zip").stat().st_mtime_ns > best_before
+    from training.export import export_run
+
+    meta = json.loads((export_run(run_dir, "Pendulum-v1/ppo", tmp_path / "zoo") / "meta.json").read_text())
+    assert meta["fine_tuning"] == [{"num_timesteps": 64, "before": {"g": 9.81}, "after": {"g": 3.7}}]
+    assert meta["best_eval"]["timesteps"] > 64 and meta["env_kwargs"] == {"g": 3.7}  # scored on the new task
     assert main(["--resume", str(run_dir), "--timesteps", "160", "--no-progress"]) == 0
     assert "env_kwargs_changed" not in yaml.safe_load((run_dir / "config.yaml").read_text())["resumes"][-1]
 
