@@ -27,6 +27,7 @@ from rus_gym.errors import CorruptFileError, RusGymError, check_choice
 
 from .callbacks import latest_checkpoint
 from .envs import env_accepts
+from .train import fine_tuning_resumes
 
 __all__ = ["export_run", "main", "plot_curve"]
 
@@ -113,7 +114,7 @@ def _meta(run_dir: Path, doc: dict[str, Any], model_file: Path, which: str) -> d
     model = load_file(model_file)
     best = None
     eval_file = run_dir / "eval" / "evaluations.npz"
-    fine_tuned = [r for r in doc.get("resumes") or [] if r.get("env_kwargs_changed")]
+    fine_tuned = fine_tuning_resumes(doc)
     since = int(fine_tuned[-1]["num_timesteps"]) if fine_tuned else -1
     if eval_file.is_file():
         with np.load(eval_file) as data:

@@ -213,14 +213,18 @@ def fine_tuned_env_kwargs(config: TrainConfig, changes: Mapping[str, Any]) -> di
     return after
 
 
+def fine_tuning_resumes(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The ``resumes`` items of a run's config.yaml ``doc`` that changed the env kwargs (fine-tuning), in order."""
+    return [r for r in doc.get("resumes") or [] if r.get("env_kwargs_changed")]
+
+
 def task_changed_at(run_dir: str | Path) -> int | None:
     """The timestep of the run's last fine-tuning resume (one that changed the env kwargs), or ``None``."""
     path = Path(run_dir) / "config.yaml"
     if not path.is_file():
         return None
-    doc = yaml.safe_load(path.read_text()) or {}
-    changed = [r["num_timesteps"] for r in doc.get("resumes") or [] if r.get("env_kwargs_changed")]
-    return int(changed[-1]) if changed else None
+    changed = fine_tuning_resumes(yaml.safe_load(path.read_text()) or {})
+    return int(changed[-1]["num_timesteps"]) if changed else None
 
 
 def read_config(run_dir: str | Path) -> TrainConfig:

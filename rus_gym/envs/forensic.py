@@ -523,10 +523,7 @@ class ForensicEnv(RusEnv):
         if self._on_line:
             self._cmd.apply(action, 0.0, -self._law_depth, residual)
         else:  # a lift: the plan's upright probe (its clearance was checked for it), back at the tilt rate limit
-            cmd = self._cmd
-            cmd.tilt_in -= float(np.clip(cmd.tilt_in, -cmd.max_tilt_step, cmd.max_tilt_step))
-            cmd.tilt_out -= float(np.clip(cmd.tilt_out, -cmd.max_tilt_step, cmd.max_tilt_step))
-            cmd.depth = self._law_depth
+            self._cmd.return_upright(self._law_depth)
         self._follower.advance()
         sc = self.task.scene
         # warm-start the period's IK on the branch the planned configurations follow (a DLS step from wherever

@@ -150,6 +150,13 @@ class ProbeCommand:
         self.tilt_out = clip_scalar(self.tilt_out + action[1] * self.max_tilt_step, -self.max_tilt, self.max_tilt)
         self.depth = (-law_dz if residual else 0.0) + action[2] * self.max_depth
 
+    def return_upright(self, depth: float) -> None:
+        """A step without the agent: each tilt moves back towards zero by at most ``max_tilt_step`` and the depth
+        offset is ``depth`` (e.g. on a lift planned for the upright probe)."""
+        self.tilt_in -= clip_scalar(self.tilt_in, -self.max_tilt_step, self.max_tilt_step)
+        self.tilt_out -= clip_scalar(self.tilt_out, -self.max_tilt_step, self.max_tilt_step)
+        self.depth = float(depth)
+
     def pose(self, T_planned: FloatArray, indentation: float) -> FloatArray:
         """Eq. 13/16 in the probe frame: ``T_planned`` tilted in and out of plane about the face centre, then
         pushed along the (tilted) beam by ``indentation`` plus the depth offset. Modifies and returns it."""
