@@ -385,6 +385,9 @@ class TrainConfig:
         checkpoint_freq: checkpoint every this many total env steps (0: only on interrupt and at the end).
         vec: ``subproc``, ``dummy`` or ``ray`` vectorisation (``ray``: the envs in Ray actors,
             ``--backend ray``).
+        init_from: a model ``.zip`` whose weights (and VecNormalize statistics) the new run starts from
+            (:mod:`training.warm_start`), or ``None`` for a fresh policy.
+        init_new_features: observation features ``init_from`` was not trained with (names or indices).
     """
 
     algo: str
@@ -400,6 +403,8 @@ class TrainConfig:
     eval_episodes: int = 5
     checkpoint_freq: int = 10_000
     vec: str = "subproc"
+    init_from: str | None = None
+    init_new_features: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check_choice("algo", self.algo, ALGOS)
@@ -419,6 +424,9 @@ class TrainConfig:
         if self.hyperparams.algo != self.algo:
             raise ValueError(f"hyperparams.algo={self.hyperparams.algo!r} does not match algo={self.algo!r}")
         object.__setattr__(self, "env_kwargs", _freeze(dict(self.env_kwargs)))
+        object.__setattr__(self, "init_new_features", tuple(str(n) for n in self.init_new_features))
+        if self.init_new_features and self.init_from is None:
+            raise ValueError(f"init_new_features={list(self.init_new_features)!r} needs init_from (a model .zip)")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, YAML-serialisable form."""

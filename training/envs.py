@@ -88,6 +88,17 @@ def env_accepts(env_id: str, name: str) -> bool:
     return param is not None and param.kind in (param.POSITIONAL_OR_KEYWORD, param.KEYWORD_ONLY)
 
 
+def feature_names_of(env_id: str) -> tuple[str, ...] | None:
+    """The names of the entry point's ``features`` observation (its :class:`~rus_gym.envs.features.FeatureTable`),
+    or ``None`` for envs without one."""
+    spec = _spec(env_id)
+    if spec.entry_point is None:
+        return None
+    creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
+    names = getattr(getattr(creator, "features", None), "names", None)
+    return tuple(names) if names is not None else None
+
+
 def obs_mode_of(env_id: str, env_kwargs: Mapping[str, Any]) -> str | None:
     """The ``obs_mode`` the env will be made with: from ``env_kwargs``, else the spec's kwargs, else the
     constructor's default; ``None`` for envs without observation modes."""

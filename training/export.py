@@ -144,7 +144,23 @@ def _meta(run_dir: Path, doc: dict[str, Any], model_file: Path, which: str) -> d
         "git_dirty": doc.get("git_dirty"),
         "versions": doc.get("versions"),
         "host": doc.get("host"),
+        "warm_start": _warm_start_record(run_dir),
     }
+
+
+def _warm_start_record(run_dir: Path) -> dict[str, Any] | None:
+    """What ``DIR/warm_start.json`` says (:mod:`training.warm_start`), with the source's training time and
+    timesteps lifted out of its zoo meta (the new run's ``training_time_s`` is its own; add the source's for
+    the whole budget)."""
+    path = run_dir / "warm_start.json"
+    if not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    src = record.pop("source_meta", None) or {}
+    record["source_training_time_s"] = src.get("training_time_s")
+    record["source_timesteps"] = src.get("model_timesteps", src.get("timesteps"))
+    record["source_command"] = src.get("command")
+    return record
 
 
 def export_run(run_dir: str | Path, name: str, zoo_dir: str | Path = ZOO_DIR, which: str = "best") -> Path:

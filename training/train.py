@@ -23,7 +23,9 @@ The run directory ``DIR`` holds
 
 SIGINT and SIGTERM stop training at the next env step and save a checkpoint (exit status 130 / 143);
 ``--resume DIR`` continues from the latest checkpoint with the same configuration and the remaining
-timesteps (``--timesteps`` may raise the total). A model file runs code when it is loaded: resume
+timesteps (``--timesteps`` may raise the total). ``--init-from MODEL [--init-new-features NAME …]`` starts a new
+run from a trained model's weights, also after features were added to the env's observation
+(:mod:`training.warm_start`; recorded in ``DIR/warm_start.json``). A model file runs code when it is loaded: resume
 only runs you trust.
 
 Fine-tuning (a curriculum): ``--resume DIR --timesteps N --env-kwargs k:v …`` continues the run on a changed
@@ -97,6 +99,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", metavar="DIR", help="run directory (must not hold a run yet)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
     p.add_argument(
+        "--init-from", metavar="MODEL", help="a new run starting from this model's weights (training.warm_start)"
+    )
+    p.add_argument(
+        "--init-new-features", nargs="+", metavar="NAME",
+        help="with --init-from: observation features the model was not trained with (names or indices)",
+    )
+    p.add_argument(
         "--eval-freq", type=int, help="evaluate on val every N total steps, 0: never (default 10000)"
     )
     p.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 5)")
@@ -164,6 +173,8 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
         eval_episodes=args.eval_episodes if args.eval_episodes is not None else 5,
         checkpoint_freq=args.checkpoint_freq if args.checkpoint_freq is not None else 10_000,
         vec=args.vec or "subproc",
+        init_from=str(Path(args.init_from).resolve()) if args.init_from is not None else None,
+        init_new_features=tuple(args.init_new_features or ()),
     )
 
 
@@ -182,6 +193,8 @@ def resume_config(args: argparse.Namespace) -> TrainConfig:
             "eval_freq",
             "eval_episodes",
             "checkpoint_freq",
+            "init_from",
+            "init_new_features",
         )
         if getattr(args, n) is not None
     ]
@@ -345,6 +358,19 @@ def build_model(config: TrainConfig, env: VecEnv, checkpoint: Checkpoint | None)
     )
 
 
+def _warm_start(model: BaseAlgorithm, config: TrainConfig) -> None:
+    """Start ``model`` from ``config.init_from`` (:mod:`training.warm_start`); the record goes to
+    ``DIR/warm_start.json``."""
+    from .envs import feature_names_of
+    from .warm_start import new_feature_indices, warm_start
+
+    n_obs = int(model.observation_space.shape[0]) if model.observation_space.shape else 0
+    assert config.init_from is not None
+    new = new_feature_indices(config.init_new_features, feature_names_of(config.env_id), n_obs)
+    record = warm_start(model, config.init_from, new)
+    (Path(config.out) / "warm_start.json").write_text(json.dumps(record, indent=2))
+
+
 class _FirstFalseStops(CallbackList):
     """A CallbackList that stops at the first callback returning ``False`` (so no evaluation or
     checkpoint runs after a stop signal)."""
@@ -464,6 +490,8 @@ def train(
     train_env, eval_env = build_envs(config, checkpoint, address)
     try:
         model = build_model(config, train_env, checkpoint)
+        if checkpoint is None and config.init_from is not None:
+            _warm_start(model, config)
         skipped = SkippedSubjects()
         callback_list, stopper = build_callbacks(config, model, eval_env, stop, progress, skipped)
         for cb in callbacks:
