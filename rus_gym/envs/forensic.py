@@ -59,7 +59,11 @@ probe frame, the face's coupling in 8 bins); ``"dict"``: both.
 * ``force = −w_force · min(e², 4)``, ``e = (f − 2.5 N) / 2.5 N``, on the path's lines (0 on a lift): quadratic,
   as the force RMSE the scan is judged by (a linear term capped at 2.5 N let an agent trade large force errors
   for coverage);
-* ``action = −w_action · ‖a‖²/3``.
+* ``action = −w_action · ‖a‖²/3``;
+* ``abort = −w_abort`` on the step the 15 N abort ends the episode (0 otherwise). The capped force term and the
+  coverage already gained make an early end cheap near the path's end: without it an agent tilting the face's
+  edge into the skin at 80 % of the path lost only the force penalty of the remaining steps, which it would
+  otherwise have paid.
 
 ## Starting State
 The base at its goal (b* or a fixed base) plus the localisation error (``base_error_mm`` per axis,
@@ -81,9 +85,9 @@ reaches from its base).
 abdominal ones), ``base_placement`` (``"csa"`` | ``"fixed_left"`` | ``"fixed_right"``), ``registration``
 (``"atlas"`` | ``"oracle"``), ``obs_mode``, ``action_mode``, ``scan_speed`` (m/s, 0.025), ``f_target`` (N,
 2.5), ``k_p`` (m/N per period, 2e-4), ``max_tilt_step_deg`` (1), ``max_tilt_deg`` (15), ``max_depth_mm`` (10),
-``base_error_mm`` (5), ``base_yaw_error_deg`` (1), weights ``w_coverage, w_quality, w_force, w_action``,
-``record_frames`` (keep the frames for :meth:`ForensicEnv.tracked_frames`), ``render_mode``,
-``force_abort``, ``task_cache_size``.
+``base_error_mm`` (5), ``base_yaw_error_deg`` (1), weights ``w_coverage, w_quality, w_force, w_action,
+w_abort`` (1, 0.01, 0.1, 0.005, 20), ``record_frames`` (keep the frames for :meth:`ForensicEnv.tracked_frames`),
+``render_mode``, ``force_abort``, ``task_cache_size``.
 
 ## Version History
 * v0: initial release.
@@ -317,6 +321,7 @@ class ForensicEnv(RusEnv):
         w_quality: float = 0.01,
         w_force: float = 0.1,
         w_action: float = 0.005,
+        w_abort: float = 20.0,
         record_frames: bool = False,
         render_mode: str | None = None,
         force_abort: float = 15.0,
@@ -338,7 +343,8 @@ class ForensicEnv(RusEnv):
         for name, v in (("base_error_mm", base_error_mm), ("base_yaw_error_deg", base_yaw_error_deg)):
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}={v!r}; allowed: a finite number >= 0")
-        self.w = self._weights(w_coverage=w_coverage, w_quality=w_quality, w_force=w_force, w_action=w_action)
+        self.w = self._weights(w_coverage=w_coverage, w_quality=w_quality, w_force=w_force, w_action=w_action,
+                               w_abort=w_abort)
         self.scan_speed, self.f_target, self.k_p = float(scan_speed), float(f_target), float(k_p)
         self.base_error = float(base_error_mm) * 1e-3
         self.base_yaw_error = float(np.deg2rad(base_yaw_error_deg))
@@ -539,6 +545,7 @@ class ForensicEnv(RusEnv):
         e = (f - self.f_target) / self.f_target if self._on_line else 0.0
         book.add("force", -w["force"] * min(e * e, 4.0))
         book.add("action", -w["action"] * float(action @ action) / 3.0)
+        book.add("abort", -w["abort"] if f > self.termination.force_abort else 0.0)
         self._history.append((f, self._coverage_fraction()))
         info = self._info()
         info["path_end"] = path_end

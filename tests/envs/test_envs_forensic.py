@@ -63,6 +63,19 @@ def fixed():
         env.close()
 
 
+def test_the_force_abort_costs_w_abort_once():
+    env = ForensicEnv(subjects=[SUBJECT], targets=(TARGET,), obs_mode="features", force_abort=2.0, w_abort=7.0)
+    env.reset(seed=0)
+    press = np.array([0.0, 0.0, 1.0], np.float32)  # the full depth offset presses past 2 N within a few steps
+    for _ in range(50):
+        _, r, term, _, info = env.step(press)
+        if term:
+            break
+    assert term and info["termination"] == "force_abort" and info["force"] > 2.0
+    assert info["reward_abort"] == -7.0
+    env.close()
+
+
 def test_reset_drives_the_base_near_b_star(moruss):
     _, (info0, _, _, _) = moruss
     goal, base = info0["goal"], info0["base"]
@@ -84,8 +97,9 @@ def test_coverage_rises_along_the_moruss_scan_and_the_terms_sum_to_the_reward(mo
     assert infos[-1]["final_fov_coverage"] >= cov[-1]
     for info, r in zip(infos, rewards):
         terms = {k: v for k, v in info.items() if k.startswith("reward_")}
-        assert set(terms) == {"reward_coverage", "reward_quality", "reward_force", "reward_action"}
+        assert set(terms) == {"reward_coverage", "reward_quality", "reward_force", "reward_action", "reward_abort"}
         assert r == pytest.approx(sum(terms.values()), abs=1e-9)
+        assert info["reward_abort"] == 0.0  # the paper's scan never reaches 15 N
     # the coverage term counts the target's voxels: its sum is the final coverage in percentage points
     assert sum(i["reward_coverage"] for i in infos) == pytest.approx(100 * env.w["coverage"] * cov[-1], rel=1e-6)
     # the P law holds the force near 2.5 N on the lines
