@@ -67,11 +67,16 @@ def _spec(env_id: str) -> gym.envs.registration.EnvSpec:
     return gym.spec(check_env_id(env_id).rpartition(":")[2])
 
 
+def _entry_point(env_id: str) -> Any:
+    """The spec's entry point (class or factory), or ``None``."""
+    ep = _spec(env_id).entry_point
+    return load_env_creator(ep) if isinstance(ep, str) else ep
+
+
 def _constructor_parameters(env_id: str) -> Mapping[str, inspect.Parameter]:
-    spec = _spec(env_id)
-    if spec.entry_point is None:
+    creator = _entry_point(env_id)
+    if creator is None:
         return {}
-    creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
     target = creator.__init__ if inspect.isclass(creator) else creator
     try:
         return inspect.signature(target).parameters
@@ -91,11 +96,7 @@ def env_accepts(env_id: str, name: str) -> bool:
 def feature_names_of(env_id: str) -> tuple[str, ...] | None:
     """The names of the entry point's ``features`` observation (its :class:`~rus_gym.envs.features.FeatureTable`),
     or ``None`` for envs without one."""
-    spec = _spec(env_id)
-    if spec.entry_point is None:
-        return None
-    creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
-    names = getattr(getattr(creator, "features", None), "names", None)
+    names = getattr(getattr(_entry_point(env_id), "features", None), "names", None)
     return tuple(names) if names is not None else None
 
 
