@@ -14,8 +14,11 @@ Tasks (:data:`SEGMENTATION_TASKS`; class 0 is always the background):
   radius, four PVA extensors).
 
 Poses (our choice; the paper's augmentation is not described): the probe's array lies across the forearm
-(transverse view, as in the paper's Fig. 7), its face centre at a uniform position along the forearm covering
-the muscles' length and a little beyond, a lateral offset, tilts about the array and elevation axes
+(transverse view, as in the paper's Fig. 7), its face centre at a uniform position along the forearm from a
+little before the muscles' proximal end to near the wrist: the whole of RusMuscle-v0's trajectory (−0.32 L …
++0.43 L), whose distal third has no extensor bellies, so that a net also learns frames without them (data
+version 1 stopped at +0.28 L, and its net segmented extensors in the trajectory's wrist frames); a lateral offset,
+tilts about the array and elevation axes
 (N(0, 7°), clipped to ±15°), a rotation about the beam (±10°), and a contact force U(1, 6) N that indents
 the face by ``F / 1500 N/m`` (the scene's whole-face tissue stiffness, ``rus_gym.world.build``) and
 compresses the near field in the simulator. Coupling comes from the per-element gaps to the skin
@@ -28,7 +31,7 @@ Splits: subjects from :data:`rus_gym.anatomy.SPLITS` (train / val / test ids). A
 the paper; its splits differ in the speckle realisation (simulator seeds) and in the pose draws.
 
 Datasets are cached as ``.npz`` under ``<rus_gym cache>/segmentation/`` keyed on the task, split, sizes, seed
-and :data:`DATA_VERSION`.
+and the task's ``data_version``.
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ __all__ = [
 ]
 
 DATA_VERSION: Final = 1
+"""The first version of a task's frame draws (:attr:`SegmentationTask.data_version` is each task's own)."""
 TISSUE_STIFFNESS: Final = 1500.0
 """N/m, the scene's default whole-face normal stiffness (``rus_gym.world.build``): indent = F / k."""
 FORCE_RANGE: Final = (1.0, 6.0)
@@ -76,6 +80,8 @@ class SegmentationTask:
         tissues: for each class after the background, the tissue names mapped to it.
         phantom: the phantom name for a phantom task, ``""`` for the subjects' forearm.
         description: one line.
+        data_version: version of the task's frame draws (part of the draws' seed and of the dataset's cache
+            name): ``forearm`` is at 2 (its poses reach the wrist), the phantoms at :data:`DATA_VERSION`.
     """
 
     name: str
@@ -83,6 +89,7 @@ class SegmentationTask:
     tissues: tuple[tuple[str, ...], ...]
     phantom: str = ""
     description: str = ""
+    data_version: int = DATA_VERSION
     _lut: NDArray[np.uint8] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -148,6 +155,7 @@ SEGMENTATION_TASKS: Final[dict[str, SegmentationTask]] = {
     "forearm": SegmentationTask(
         "forearm", ("background", "bone", *EXTENSORS), (("bone", "pla"), *((e,) for e in EXTENSORS)),
         description="virtual subjects' left forearm: ulna and radius, the four extensors (ARUS Tables II–III)",
+        data_version=2,
     ),
     "arus_simple": SegmentationTask(
         "arus_simple", ("background", "bone", "muscle"), (("pla", "bone"), ("pva", "muscle")),
@@ -243,7 +251,7 @@ def render_frames(task: str | SegmentationTask, source: int, n_frames: int, seed
 
     tk = get_task(task)
     probe = linear_probe(out_size=128)
-    rng = np.random.default_rng([seed, source & 0xFFFFFFFF, DATA_VERSION])
+    rng = np.random.default_rng([seed, source & 0xFFFFFFFF, tk.data_version])
     if tk.phantom:
         subj = phantom(tk.phantom)
         vols = subj.volumes_for("phantom")
@@ -260,8 +268,9 @@ def render_frames(task: str | SegmentationTask, source: int, n_frames: int, seed
         axis = np.asarray(subj.landmarks["left_forearm_axis"], dtype=np.float64)
         L = float(subj.params.forearm_length) if subj.params is not None else 0.25
         w = float(subj.params.forearm_width) if subj.params is not None else 0.068
-        # the extensors span −0.44 L … +0.24 L about the forearm centre (rus_gym.anatomy.model); a little beyond
-        along_lo, along_hi = -0.47 * L, 0.28 * L
+        # the extensors span −0.44 L … +0.24 L about the forearm centre (rus_gym.anatomy.model); ARUS's trajectory
+        # over the forearm (rus_gym.envs.plans.arus) runs −0.32 L … +0.43 L: the frames cover both
+        along_lo, along_hi = -0.47 * L, 0.46 * L
         lateral_max = 0.28 * w  # reaches the lateral extensors (centres at ±0.27–0.30 w)
         sim_seed = subject_seed(int(source))
     sim = Simulator(vols, probe, seed=sim_seed)
@@ -283,7 +292,8 @@ def render_frames(task: str | SegmentationTask, source: int, n_frames: int, seed
 def dataset_path(task: str, split: str, n_sources: int, per_source: int, seed: int) -> Path:
     from rus_gym.anatomy.cache import cache_dir
 
-    return cache_dir() / "segmentation" / f"{task}_{split}_{n_sources}x{per_source}_s{seed}_v{DATA_VERSION}.npz"
+    version = get_task(task).data_version
+    return cache_dir() / "segmentation" / f"{task}_{split}_{n_sources}x{per_source}_s{seed}_v{version}.npz"
 
 
 def split_sources(task: str | SegmentationTask, split: str, n_sources: int) -> list[int]:
