@@ -80,8 +80,9 @@ class SegmentationTask:
         tissues: for each class after the background, the tissue names mapped to it.
         phantom: the phantom name for a phantom task, ``""`` for the subjects' forearm.
         description: one line.
-        data_version: version of the task's frame draws (part of the draws' seed and of the dataset's cache
-            name): ``forearm`` is at 2 (its poses reach the wrist), the phantoms at :data:`DATA_VERSION`.
+        data_version: version of the task's frames (part of the draws' seed and of the dataset's cache name):
+            ``forearm`` is at 3 (2: poses to the wrist; 3: the simulator echoes the fascia between muscles),
+            the phantoms at :data:`DATA_VERSION`.
     """
 
     name: str
@@ -155,7 +156,7 @@ SEGMENTATION_TASKS: Final[dict[str, SegmentationTask]] = {
     "forearm": SegmentationTask(
         "forearm", ("background", "bone", *EXTENSORS), (("bone", "pla"), *((e,) for e in EXTENSORS)),
         description="virtual subjects' left forearm: ulna and radius, the four extensors (ARUS Tables II–III)",
-        data_version=2,
+        data_version=3,
     ),
     "arus_simple": SegmentationTask(
         "arus_simple", ("background", "bone", "muscle"), (("pla", "bone"), ("pva", "muscle")),

@@ -157,6 +157,8 @@ def march(
     shadow_thr,
     reverb,
     reverb_face,
+    fascia,
+    z_fascia,
     amp_floor,
     out_re,
     out_im,
@@ -191,6 +193,11 @@ def march(
     arrives at range ``k · r_p`` (sample ``k (s_p + ½) − ½``) with amplitude ``E₁ qᵏ⁻¹``,
     ``q = reverb_face · sqrt(R) · |cos θ|^p · a_p`` (``a_p`` the two-way amplitude transmission face → pleura,
     ``reverb_face`` the amplitude reflection of the probe face; Lichtenstein 2014, "A-lines").
+
+    Fascia: where the ray passes from one skeletal muscle into another (``fascia`` true for both labels), the
+    epimysium between them — dense connective tissue of impedance ``z_fascia``, thicker than the wavelength — is
+    two interfaces, muscle → fascia → muscle, whose reflections add (incoherently): the bright septa that outline
+    each muscle in a musculoskeletal scan, as strong as the beam meets them head-on.
 
     Once the amplitude is below ``amp_floor`` (a tenth of the receiver noise over the largest possible echo)
     the line is shadowed for good and only labels are looked up.
@@ -275,6 +282,12 @@ def march(
                     num = z2 * c - prev_z
                     den = z2 * c + prev_z
                     refl = (num / den) ** 2 if den > 0 else 1.0
+                    if prev_lab > 0 and fascia[lab] and fascia[prev_lab]:
+                        n1 = z_fascia * c - prev_z
+                        d1 = z_fascia * c + prev_z
+                        n2 = z2 * c - z_fascia
+                        d2 = z2 * c + z_fascia
+                        refl = (n1 / d1) ** 2 + (n2 / d2) ** 2 if d1 > 0 and d2 > 0 else refl
                     if refl > 1.0:
                         refl = 1.0
                     rc = math.sqrt(refl) * c**spec_exp

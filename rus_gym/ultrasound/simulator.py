@@ -9,8 +9,9 @@ label volumes in the body frame; see ``shared/DESIGN.md``, "Ultrasound simulator
    and the label-volume gradient: ``R = ((Z₂ cos θ − Z₁)/(Z₂ cos θ + Z₁))²`` (DESIGN.md); the returned
    specular amplitude is ``G_s · sqrt(I R) · |cos θ|^p`` (``G_s`` = ``probe.specular_gain``, ``p`` =
    ``specular_exponent``: a smooth interface sends little back unless hit head-on) and the two-way
-   intensity continues with ``(1 − R)²``. Bone (``Z ≈ 6.7 MRayl``) and air/lung reflect most and attenuate the
-   rest, so they cast shadows.
+   intensity continues with ``(1 − R)²``. Between two skeletal muscles the fascia that separates them is two
+   such interfaces, muscle → fascia → muscle (:data:`FASCIA_TISSUES`, ``fascia=True``), whose R add. Bone
+   (``Z ≈ 6.7 MRayl``) and air/lung reflect most and attenuate the rest, so they cast shadows.
 3. **Diffuse scattering** from per-tissue scatterer textures fixed in the body frame (Bürger's model: a
    scatterer exists where a uniform texel value exceeds μ0, with amplitude N(μ1, σ)); each texel carries a
    unit complex Gaussian phasor, standing for the many sub-resolution scatterers inside it, so speckle is
@@ -80,6 +81,22 @@ SHADOWING_ATTENUATION = 3.0
 Duck 1990): its attenuation counts towards ``Frame.visible``'s shadow test."""
 REVERB_IMPEDANCE = 1.0e6
 """Rayl below which a (non-air) tissue is gas-filled and its surface reverberates (lung: 0.37 MRayl)."""
+FASCIA_TISSUES = (
+    "muscle",
+    "extensor_carpi_ulnaris",
+    "extensor_digiti_minimi",
+    "extensor_digitorum",
+    "extensor_carpi_radialis_brevis",
+)
+"""Skeletal muscles, each wrapped in its epimysium: where a ray passes from one into another, the fascia between
+them echoes (module docstring, item 2). In a musculoskeletal scan neighbouring muscles, alike in echo texture,
+are told apart by the hyperechoic epimysium and intermuscular septa around them (normal muscle as described in
+J. A. Jacobson, *Fundamentals of Musculoskeletal Ultrasound*, 3rd ed., 2018). Myocardium is not skeletal
+muscle and is not listed."""
+FASCIA_LAYER = "tendon"
+"""The tissue whose impedance stands for the fascia's dense connective tissue (IT'IS v4.1: tendon 1750 m/s,
+1142 kg/m³, 2.0 MRayl against muscle's 1.73): two such interfaces reflect 1.0 % of the intensity head-on, half a
+muscle–fat interface."""
 REVERB_FACE = 0.5
 """Amplitude reflection of the probe face for the A-line reverberation. An unmatched PZT face (Z ≈ 34
 MRayl) against tissue (1.6 MRayl) would reflect 0.91; quarter-wave matching layers bring it down (Szabo
@@ -135,6 +152,8 @@ class Simulator:
             pixel is behind a shadow in ``Frame.visible``.
         visibility_db: legacy criterion: if given, ``Frame.visible`` is ``two-way intensity ≥ visibility_db``
             (attenuation included, before TGC) as before, instead of the two tests above.
+        fascia: the echo of the fascia between two skeletal muscles (:data:`FASCIA_TISSUES`); False renders
+            adjoining muscles as one.
 
     Everything that does not depend on the pose (textures, PSF kernels, TGC curve, scan-conversion maps)
     is precomputed here; :meth:`render` runs two compiled kernels and two ``cv2.remap``. The label volumes
@@ -157,6 +176,7 @@ class Simulator:
         visibility_margin_db: float = 3.0,
         shadow_db: float = -20.0,
         visibility_db: float | None = None,
+        fascia: bool = True,
     ) -> None:
         vols = [volumes] if isinstance(volumes, LabelVolume) else list(volumes)
         if not vols:
@@ -179,6 +199,9 @@ class Simulator:
         self.visibility_db = (
             None if visibility_db is None else check_range("visibility_db", visibility_db, -200.0, 0.0, "dB")
         )
+        if not isinstance(fascia, (bool, np.bool_)):
+            raise TypeError(f"fascia={fascia!r}; allowed: True or False")
+        self.fascia = bool(fascia)
         lam = probe.wavelength
         tex = (
             float(np.clip(probe.dr, lam / 4, 1e-3))
@@ -266,6 +289,13 @@ class Simulator:
         self._shadow_step = np.where(shadowing, self._amp_step, 1.0).astype(np.float64)
         rev = (tt.impedance < REVERB_IMPEDANCE) & (np.arange(len(tt.impedance)) > 0)
         self._reverb = np.ascontiguousarray(rev, dtype=np.bool_)
+        fascia = np.zeros(len(tt.impedance), np.bool_)
+        if self.fascia and FASCIA_LAYER in tt:
+            for name in FASCIA_TISSUES:
+                if name in tt:
+                    fascia[tt.label(name)] = True
+        self._fascia = fascia
+        self._z_fascia = float(tt.impedance[tt.label(FASCIA_LAYER)]) if FASCIA_LAYER in tt else 0.0
 
     def _build_textures(self) -> None:
         n = 1 << _TEX_BITS
@@ -442,6 +472,8 @@ class Simulator:
             self._shadow_thr,
             self._reverb,
             REVERB_FACE,
+            self._fascia,
+            self._z_fascia,
             self._amp_floor,
             self._re,
             self._im,

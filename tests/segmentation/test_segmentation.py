@@ -270,11 +270,11 @@ def test_shipped_forearm_weights_beat_trivial_baselines(held_out_forearm):
     truth = held_out_forearm.target
     common = np.bincount(truth[truth > 0]).argmax()
     trivial, _ = dice_iou(np.where(held_out_forearm.bmode > 0, common, 0), truth, seg.task.n_classes)
-    # measured on these 12 frames with the shipped weights: bone 0.93, extensors 0.71–0.87, mean 0.82;
+    # measured on these 12 frames with the shipped weights: bone 0.94, extensors 0.78–0.94, mean 0.90;
     # the trivial baseline scores ≤ 0.02 on every foreground class
     assert dice[1] > 0.8, dice  # bone
     assert dice[list(seg.classes).index("extensor_digitorum")] > 0.5, dice
-    assert np.nanmean(dice[1:]) > 0.6 > np.nanmean(trivial[1:]) + 0.5, (dice, trivial)
+    assert np.nanmean(dice[1:]) > 0.75 > np.nanmean(trivial[1:]) + 0.5, (dice, trivial)
 
 
 def test_forearm_frames_reach_the_wrist_where_no_extensor_lies():
@@ -288,8 +288,9 @@ def test_forearm_frames_reach_the_wrist_where_no_extensor_lies():
 
 def test_shipped_forearm_weights_do_not_paint_extensors_at_the_wrist():
     """On held-out frames without an extensor the net segments almost none. Measured on test subjects 1100–1103
-    (12 frames each, 12 of them without an extensor): mean extensor share 0.28 % of the frame with the shipped
-    weights, 2.4 % (11 of 12 frames above 0.5 %) with those trained on data version 1, which stopped at +0.28 L."""
+    (12 frames each, 8 of them without an extensor): no extensor pixel with the shipped weights; 2.9 % of the
+    frame (7 of 8 frames above 0.5 %) with those trained on data version 1, which stopped at +0.28 L, and 1.3 %
+    with version 2's (to the wrist, but the muscles not yet outlined by their fascia)."""
     _require("forearm")
     seg = load_segmenter("forearm")
     fs = load_dataset("forearm", "test", per_source=12, sources=[1100, 1101], cache=False)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -290,3 +292,44 @@ def test_probe_with_changes_revalidates() -> None:
         p.with_(depth=-0.1)
     line, sample = p.beam_coordinates(np.array([0.0, 0.5]), np.array([0.05, 0.05]))
     assert line[0] == pytest.approx((p.n_lines - 1) / 2) and line[1] == -1 and sample[1] == -1
+
+
+def _muscle_over_muscle(second: str) -> LabelVolume:
+    """Skeletal muscle with a layer of ``second`` below 2 cm (the two share every acoustic property)."""
+    v = ph.block("muscle", width=0.08, length=0.01, depth=0.04)
+    lab = v.labels.copy()
+    z = v.origin[2] + np.arange(lab.shape[2]) * v.spacing[2]
+    lab[:, :, z <= -0.02] = label(second)
+    return LabelVolume(lab, v.spacing, v.origin, name=f"muscle_over_{second}")
+
+
+def test_fascia_between_two_muscles_echoes_as_two_connective_tissue_interfaces() -> None:
+    """Two skeletal muscles alike in every property are told apart by the fascia between them: an echo at the
+    boundary whose amplitude follows sqrt(R₁ + R₂) of muscle → tendon → muscle (1.0 % of the intensity head-on),
+    none where the muscle continues, none with ``fascia=False``, and weaker when the beam meets it obliquely."""
+    p = linear_probe(f0=5e6, depth=0.04, tgc=0.0)
+    depth = (p.ranges > 0.017) & (p.ranges < 0.023)
+
+    def peak(vol: LabelVolume, tilt: float = 0.0, **kw: Any) -> float:
+        sim = Simulator(vol, p, seed=0, noise_db=-120.0, **kw)
+        f = sim.render(ph.looking_down(0.0, 0.0, 0.0, tilt=tilt), with_envelope=True)
+        assert f.envelope is not None
+        return float(f.envelope[40:-40][:, depth].max(axis=1).mean())
+
+    septum = _muscle_over_muscle("extensor_digitorum")
+    same = _muscle_over_muscle("muscle")
+    speckle = peak(same)
+    echo = peak(septum)
+    # measured: echo 0.134, speckle peaks 0.070 (0.071 with fascia=False: the extensor's own speckle), 25°: 0.095
+    assert echo > 1.5 * speckle, (echo, speckle)
+    assert peak(septum, fascia=False) < 1.2 * speckle
+    # against a bone plate at the same depth the echo's ratio is sqrt(R_fascia / R_bone), R from the table
+    tt = tissue_table()
+    zm, zt = tt.impedance[label("muscle")], tt.impedance[label("tendon")]
+    r_fascia = 2 * ((zt - zm) / (zt + zm)) ** 2
+    assert r_fascia == pytest.approx(0.0103, abs=5e-4)
+    zb = tt.impedance[label("bone")]
+    plate = ph.bone_plate("muscle", plate_depth=0.02, thickness=0.005, x_min=-1.0, depth=0.04)
+    ratio = echo / peak(plate)  # measured 0.178 against 0.172
+    assert ratio == pytest.approx(np.sqrt(r_fascia / ((zb - zm) / (zb + zm)) ** 2), rel=0.2), ratio
+    assert peak(septum, tilt=np.deg2rad(25.0)) < 0.85 * echo
