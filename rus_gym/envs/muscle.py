@@ -86,7 +86,7 @@ image where the frame is visible (coupled, not shadowed, echo above the noise fl
 (probability 1/3 each per frame), classes under 4 pixels dropped, and the
 confidence the 5 × 5 box-smoothed one-hot of the result. ``"unet"``: the shipped fast U-Net
 (:func:`rus_gym.segmentation.load_segmenter`; shipped for ``forearm`` so far) once per step on one torch thread
-(20 steps/s measured on the shared 2-core machine when the noise model gave about 90).
+(120 steps/s in one process on this 2-core machine, against 378 with the noise model, in the same run).
 
 Speed (``python -m rus_gym.bench --only env.RusMuscle-v0``, image observations, noise model): about 515 steps per
 CPU second of one process (330–520 steps/s wall on the shared 2-core machine, where RusCardiac-v0 measured 275–450
