@@ -24,6 +24,11 @@ from rus_gym.errors import UnknownNameError
 
 TABLE_PATH = Path(__file__).with_name("tissues.csv")
 N_LABELS = 256
+FOREARM_EXTENSORS = ("extensor_carpi_ulnaris", "extensor_digiti_minimi", "extensor_digitorum",
+                     "extensor_carpi_radialis_brevis")
+"""The four forearm extensors of ARUS's Table II, one label each (the forearm's other muscle is ``muscle``)."""
+SKELETAL_MUSCLES = ("muscle", *FOREARM_EXTENSORS)
+"""The table's skeletal-muscle tissues (myocardium, heart muscle, is not one of them)."""
 
 
 @dataclass(frozen=True)

@@ -91,6 +91,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from rus_gym.anatomy.tissues import SKELETAL_MUSCLES
 from rus_gym.envs._coverage import mark_voxels
 from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
@@ -105,8 +106,7 @@ INITIAL_FORCE = 5.0
 """Whole-face force of the starting indentation (N): the planned pose pressed by ``F / k_tissue``."""
 VOXEL = 0.001
 """Edge of the coverage grid's voxels (m)."""
-TARGET_TISSUES = ("muscle", "extensor_carpi_ulnaris", "extensor_digiti_minimi", "extensor_digitorum",
-                  "extensor_carpi_radialis_brevis")
+TARGET_TISSUES = SKELETAL_MUSCLES
 """The forearm muscles (the target of the sweep)."""
 TARGETS: dict[str, tuple[str, ...]] = {
     "forearm": TARGET_TISSUES,

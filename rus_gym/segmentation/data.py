@@ -44,6 +44,7 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
+from rus_gym.anatomy.tissues import FOREARM_EXTENSORS
 from rus_gym.errors import CorruptFileError, check_choice
 
 __all__ = [
@@ -66,8 +67,7 @@ TILT_SD_DEG: Final = 7.0
 TILT_MAX_DEG: Final = 15.0
 YAW_MAX_DEG: Final = 10.0
 
-EXTENSORS: Final = ("extensor_carpi_ulnaris", "extensor_digiti_minimi", "extensor_digitorum",
-                    "extensor_carpi_radialis_brevis")
+EXTENSORS: Final = FOREARM_EXTENSORS
 
 
 @dataclass(frozen=True)

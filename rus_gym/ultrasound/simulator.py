@@ -62,7 +62,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rus_gym.anatomy.tissues import TissueTable, tissue_table
+from rus_gym.anatomy.tissues import SKELETAL_MUSCLES, TissueTable, tissue_table
 from rus_gym.anatomy.volume import HeightMap, LabelVolume
 from rus_gym.errors import check_range
 from rus_gym.geometry import apply, as_transform
@@ -81,18 +81,12 @@ SHADOWING_ATTENUATION = 3.0
 Duck 1990): its attenuation counts towards ``Frame.visible``'s shadow test."""
 REVERB_IMPEDANCE = 1.0e6
 """Rayl below which a (non-air) tissue is gas-filled and its surface reverberates (lung: 0.37 MRayl)."""
-FASCIA_TISSUES = (
-    "muscle",
-    "extensor_carpi_ulnaris",
-    "extensor_digiti_minimi",
-    "extensor_digitorum",
-    "extensor_carpi_radialis_brevis",
-)
+FASCIA_TISSUES = SKELETAL_MUSCLES
 """Skeletal muscles, each wrapped in its epimysium: where a ray passes from one into another, the fascia between
 them echoes (module docstring, item 2). In a musculoskeletal scan neighbouring muscles, alike in echo texture,
 are told apart by the hyperechoic epimysium and intermuscular septa around them (normal muscle as described in
 J. A. Jacobson, *Fundamentals of Musculoskeletal Ultrasound*, 3rd ed., 2018). Myocardium is not skeletal
-muscle and is not listed."""
+muscle and is not among them."""
 FASCIA_LAYER = "tendon"
 """The tissue whose impedance stands for the fascia's dense connective tissue (IT'IS v4.1: tendon 1750 m/s,
 1142 kg/m³, 2.0 MRayl against muscle's 1.73): two such interfaces reflect 1.0 % of the intensity head-on, half a

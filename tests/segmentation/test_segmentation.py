@@ -277,23 +277,29 @@ def test_shipped_forearm_weights_beat_trivial_baselines(held_out_forearm):
     assert np.nanmean(dice[1:]) > 0.75 > np.nanmean(trivial[1:]) + 0.5, (dice, trivial)
 
 
-def test_forearm_frames_reach_the_wrist_where_no_extensor_lies():
+@pytest.fixture(scope="module")
+def forearm_to_the_wrist():
+    """More frames of the two held-out subjects: enough to reach the trajectory's extensor-free wrist."""
+    return load_dataset("forearm", "test", per_source=12, sources=[1100, 1101], cache=False)
+
+
+def test_forearm_frames_reach_the_wrist_where_no_extensor_lies(forearm_to_the_wrist):
     """The forearm draws cover RusMuscle-v0's whole trajectory, whose distal part has no extensor bellies."""
-    fs = load_dataset("forearm", "test", per_source=12, sources=[1100, 1101], cache=False)
+    fs = forearm_to_the_wrist
     has_bone = (fs.target == 1).any(axis=(1, 2))
     no_extensor = ~(fs.target > 1).any(axis=(1, 2))
     assert (has_bone & no_extensor).sum() >= 3, (has_bone & no_extensor).sum()
     assert (fs.target > 1).any(axis=(1, 2)).sum() >= 12
 
 
-def test_shipped_forearm_weights_do_not_paint_extensors_at_the_wrist():
+def test_shipped_forearm_weights_do_not_paint_extensors_at_the_wrist(forearm_to_the_wrist):
     """On held-out frames without an extensor the net segments almost none. Measured on test subjects 1100–1103
     (12 frames each, 8 of them without an extensor): no extensor pixel with the shipped weights; 2.9 % of the
     frame (7 of 8 frames above 0.5 %) with those trained on data version 1, which stopped at +0.28 L, and 1.3 %
     with version 2's (to the wrist, but the muscles not yet outlined by their fascia)."""
     _require("forearm")
     seg = load_segmenter("forearm")
-    fs = load_dataset("forearm", "test", per_source=12, sources=[1100, 1101], cache=False)
+    fs = forearm_to_the_wrist
     neg = ~(fs.target > 1).any(axis=(1, 2))
     pred, _ = seg.predict(fs.bmode[neg])
     share = (pred > 1).mean(axis=(1, 2))

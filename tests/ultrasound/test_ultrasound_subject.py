@@ -107,26 +107,25 @@ def test_cli_render_and_sweep(tmp_path: Path) -> None:
     assert n == 5
 
 
+def _with_and_without_fascia(subject, window: str, probe, press: float, force: float):  # type: ignore[no-untyped-def]
+    """The frames of ``window``'s default pose, pressed ``press`` (m) into the skin, with and without the fascia
+    echo."""
+    T = parse_pose(",".join(str(v) for v in default_pose_mm_deg(subject, window)))
+    T[2, 3] -= press
+    c = coupling_from_gaps(element_gaps(subject.heightmap, T, probe))
+    return [Simulator(subject.volumes_for(window), probe, seed=0, fascia=f).render(T, coupling=c, force=force)
+            for f in (True, False)]
+
+
 def test_fascia_echo_leaves_the_chest_alone_and_outlines_the_forearm_muscles(subject) -> None:  # type: ignore[no-untyped-def]
     """The fascia echo is only where two skeletal muscles meet: the cardiac frame is bit-identical with and
     without it, a transverse forearm frame is not."""
     from rus_gym.ultrasound import linear_probe
 
-    probe = phased_probe()
-    pose = default_pose_mm_deg(subject, "cardiac")
-    T = parse_pose(",".join(str(v) for v in pose))
-    T[2, 3] -= 2e-3
-    c = coupling_from_gaps(element_gaps(subject.heightmap, T, probe))
-    chest = [Simulator(subject.volumes_for("cardiac"), probe, seed=0, fascia=f).render(T, coupling=c, force=2.5)
-             for f in (True, False)]
+    chest = _with_and_without_fascia(subject, "cardiac", phased_probe(), 2e-3, 2.5)
     np.testing.assert_array_equal(chest[0].bmode, chest[1].bmode)
     lin = linear_probe(out_size=128)
-    pose = default_pose_mm_deg(subject, "forearm")
-    T = parse_pose(",".join(str(v) for v in pose))
-    T[2, 3] -= 1e-3
-    c = coupling_from_gaps(element_gaps(subject.heightmap, T, lin))
-    arm = [Simulator(subject.volumes_for("forearm"), lin, seed=0, fascia=f).render(T, coupling=c, force=3.0)
-           for f in (True, False)]
+    arm = _with_and_without_fascia(subject, "forearm", lin, 1e-3, 3.0)
     assert np.isin(arm[0].labels, [label(n) for n in ("extensor_digitorum", "extensor_digiti_minimi")]).any()
     assert (arm[0].bmode.astype(int) - arm[1].bmode).max() > 40  # the septa are bright lines (measured: 127 grey)
     with pytest.raises(TypeError, match="fascia"):
