@@ -532,10 +532,10 @@ class ForensicEnv(RusEnv):
             self._cmd.return_upright(self._law_depth)
         self._follower.advance()
         sc = self.task.scene
-        # warm-start the period's IK on the branch the planned configurations follow (a DLS step from wherever
-        # the arm is could wander onto another branch and run into the elbow's reach limit)
-        sc.set_joint_target(self._q_ref(self._index()))
-        self._loop.run(sc, self._cmd.pose(self._follower.pose(), self._d0))
+        # seed the period's IK on the branch the planned configurations follow (a DLS step from wherever the arm
+        # is could wander onto another branch and run into the elbow's reach limit); the servos still move from
+        # the last period's target
+        self._loop.run(sc, self._cmd.pose(self._follower.pose(), self._d0), ik_seed=self._q_ref(self._index()))
         path_end = self._follower.path_done()
         self._sense()
         w = self.w

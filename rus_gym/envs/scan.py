@@ -200,9 +200,14 @@ class MultiRateLoop:
         return out
 
     def run(self, scene: Scene, T_world_probe: FloatArray,
-            on_force: Callable[[float, float], object] | None = None) -> None:
+            on_force: Callable[[float, float], object] | None = None, ik_seed: FloatArray | None = None) -> None:
         """Move ``scene`` towards ``T_world_probe`` over one period; ``on_force(force_N, dt_s)`` gets each
-        force sample and the time it covers (its return value is ignored)."""
+        force sample and the time it covers (its return value is ignored).
+
+        ``ik_seed`` (position-servoed robots): the joint configuration the period's IK starts from, e.g. a planned
+        configuration on the IK branch the path follows. It only seeds the solve: the servos' targets are still
+        interpolated from the last period's joint target, so the arm moves smoothly to the new solution (a seed
+        that also became the interpolation's start would snap the command back to the plan at every period)."""
         chunks = self.chunks_for(getattr(scene, "n_substeps", None))
         if getattr(scene, "torque_controlled", False):
             scene.set_probe_target(T_world_probe)
@@ -214,6 +219,8 @@ class MultiRateLoop:
                 on_force(scene.contact_force_normal(), n * scene.model.opt.timestep)
             return
         q_from = scene.q_target
+        if ik_seed is not None:
+            scene.set_joint_target(ik_seed)
         q_to = scene.set_probe_target(T_world_probe).q
         n_chunks = len(chunks)
         for c, n in enumerate(chunks):

@@ -162,6 +162,28 @@ def test_a_lift_brings_the_probe_upright_and_ignores_the_action(moruss):
     assert np.abs(r[-1, 1:3]).min() >= np.deg2rad(6.0) - step  # and tilted again on the next line
 
 
+def test_fanning_moves_the_servo_targets_smoothly(moruss, monkeypatch):
+    """Fanned 12° out of plane the arm's configuration is 0.4 rad (wrist) away from the planned one that seeds
+    each period's IK. The servo targets must still change by a chunk's share of the period's motion: when the
+    seed was also the interpolation's start, the command jumped 0.25 rad at every period's first chunk."""
+    env = moruss[0]
+    env.reset(seed=0)
+    sc = env.task.scene
+    ctrls = []
+    step = sc.step_control_period
+
+    def recording(n_substeps=None):
+        ctrls.append(sc.data.ctrl.copy())
+        step(n_substeps=n_substeps)
+
+    monkeypatch.setattr(sc, "step_control_period", recording)
+    for _ in range(12):
+        env.step(np.array([0.0, 1.0, 0.0]))
+    assert env._cmd.tilt_out == pytest.approx(np.deg2rad(12.0))
+    jumps = np.abs(np.diff(np.array(ctrls), axis=0)).max(axis=1)
+    assert jumps.max() < 0.06, jumps.round(3)
+
+
 def test_fixed_left_and_right_change_the_base_pose_and_the_coverage(fixed, moruss):
     envL, (i0L, infL, _, _) = fixed["fixed_left"]
     envR, (i0R, infR, _, _) = fixed["fixed_right"]

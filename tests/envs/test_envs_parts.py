@@ -95,6 +95,36 @@ def test_multi_rate_loop_interpolates_the_joint_target_and_samples_force():
         MultiRateLoop(())
 
 
+def test_multi_rate_loop_seeds_the_ik_without_snapping_the_servos_back_to_the_seed():
+    """``ik_seed`` starts the period's IK on a planned branch; the chunk targets still run from the last period's
+    joint target to the solution. Before this, RusForensic-v0 set the planned configuration as the joint target
+    itself, so every period's command restarted at the plan: with the probe fanned 10° (wrist 0.4 rad off the
+    plan) the servos swung 0.3 rad within each period and the force RMSE of a fan doubled (1.1 → 2.1 N)."""
+
+    class FakeScene:
+        def __init__(self):
+            self.q_target = np.array([0.2, 0.2])
+            self.seen_seed, self.targets = None, []
+            self.model = type("M", (), {"opt": type("O", (), {"timestep": 0.002})()})()
+
+        def set_probe_target(self, T):
+            self.seen_seed = self.q_target.copy()  # the DLS warm-starts from the current joint target
+            self.q_target = np.array([1.0, 2.0])
+            return type("R", (), {"q": self.q_target.copy()})()
+
+        def set_joint_target(self, q):
+            self.q_target = np.asarray(q, float).copy()
+            self.targets.append(self.q_target)
+
+        def step_control_period(self, n_substeps):
+            pass
+
+    sc = FakeScene()
+    MultiRateLoop((2, 3)).run(sc, np.eye(4), ik_seed=np.array([5.0, 5.0]))
+    np.testing.assert_allclose(sc.seen_seed, [5.0, 5.0])  # the IK started from the seed
+    np.testing.assert_allclose(sc.targets[1:], [[0.6, 1.1], [1.0, 2.0]])  # the servos from 0.2, not from 5
+
+
 def _torso():
     from rus_gym.anatomy.volume import HeightMap
 
