@@ -217,11 +217,18 @@ class ResumableEvalCallback(EvalCallback):
     With ``stop``, an evaluation in progress is abandoned (not logged) as soon as a stop signal
     arrives, and training ends: long evaluation episodes do not delay the checkpoint past a
     scheduler's grace period.
+
+    With ``eval_seed``, every evaluation starts by seeding the evaluation env with it, so that each one
+    plays the same episodes (the same subjects, targets and start states drawn from the seed). Without it
+    each evaluation drew new episodes from where the last one left the env's generator: on RusForensic-v0
+    the same policy then scored 16–43 over five `val` episodes, too noisy to pick the best checkpoint.
     """
 
-    def __init__(self, *args: Any, stop: GracefulStop | None = None, **kwargs: Any):
+    def __init__(self, *args: Any, stop: GracefulStop | None = None, eval_seed: int | None = None,
+                 **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.stop = stop
+        self.eval_seed = eval_seed
 
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         if self.stop is not None and self.stop.requested:
@@ -229,6 +236,8 @@ class ResumableEvalCallback(EvalCallback):
         super()._log_success_callback(locals_, globals_)
 
     def _on_step(self) -> bool:
+        if self.eval_seed is not None and self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.eval_env.seed(self.eval_seed)  # applies at the evaluation's first reset
         try:
             return super()._on_step()
         except _EvaluationAborted:

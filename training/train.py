@@ -409,6 +409,7 @@ def build_callbacks(
             verbose=1,
             callback_on_new_best=SaveVecNormalize(out / "best_vecnormalize.pkl"),
             stop=stop,
+            eval_seed=config.seed + 10_000,
         )
         evaluator.restore(since=task_changed_at(out), until=int(model.num_timesteps))
         callbacks.append(evaluator)

@@ -159,3 +159,20 @@ def test_skipped_subjects_are_collected_from_every_worker():
     cb2.init_callback(plain)
     cb2.collect()
     assert cb2.failed == {}
+
+
+@pytest.mark.parametrize("eval_seed", [None, 7])
+def test_eval_seed_makes_every_evaluation_play_the_same_episodes(tmp_path: Path, eval_seed: int | None) -> None:
+    """Eight evaluations of one policy (PPO collects its 8-step rollout before the first update): with
+    ``eval_seed`` they score the same, episode by episode; without it each draws new start states."""
+    env = DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1", max_episode_steps=20))])
+    cb = ResumableEvalCallback(env, log_path=str(tmp_path), n_eval_episodes=2, eval_freq=1, verbose=0,
+                               eval_seed=eval_seed)
+    model = PPO("MlpPolicy", gym.make("Pendulum-v1"), n_steps=8, batch_size=8, n_epochs=1, device="cpu", seed=0,
+                policy_kwargs={"net_arch": [4]})
+    model.learn(4, callback=cb)
+    results = np.array(cb.evaluations_results)
+    assert results.shape == (8, 2)
+    same = bool(np.all(results == results[0]))
+    assert same == (eval_seed is not None), results
+    assert results[0, 0] != results[0, 1]  # two different episodes within an evaluation
