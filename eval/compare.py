@@ -259,6 +259,17 @@ def _policy_table(policies: Sequence[str] | Mapping[str, str | Policy]) -> dict[
     return {policy_label(s): s for s in specs}
 
 
+def baseline_label(table: Mapping[str, str | Policy], baseline: str | None) -> str:
+    """The report name of ``baseline``: the first policy when ``None``, a report name as it is, or the spec a
+    policy was given by (``zoo:ppo/train96`` → its report name ``train96``)."""
+    if baseline is None:
+        return next(iter(table))
+    if baseline not in table:
+        by_spec = {spec: name for name, spec in table.items() if isinstance(spec, str)}
+        baseline = by_spec.get(baseline, baseline)
+    return check_choice("baseline", baseline, list(table))
+
+
 def evaluate(
     env_id: str,
     policies: Sequence[str] | Mapping[str, str | Policy],
@@ -295,7 +306,7 @@ def evaluate(
         check_workers(workers)
     check_choice("env", env_id, list(gym.registry))
     table = _policy_table(policies)
-    baseline = check_choice("baseline", baseline if baseline is not None else next(iter(table)), list(table))
+    baseline = baseline_label(table, baseline)
     seeds = episode_seeds(seed, episodes)
     subject_set = resolve_subjects(subjects, n_subjects)
     user_kwargs = dict(env_kwargs or {})
@@ -452,7 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="first reset seed")
     p.add_argument("--out", required=True, help="report directory (replaced atomically)")
     p.add_argument(
-        "--baseline", default=None, help="policy the others are compared with (default: the first)"
+        "--baseline", default=None,
+        help="policy the others are compared with, by its report name or its spec (default: the first)"
     )
     p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="env keyword arguments")
     p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help="cap on steps per episode")

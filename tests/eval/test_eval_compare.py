@@ -378,6 +378,17 @@ def test_bad_baseline_and_env_are_named(tmp_path):
     assert _leftovers(tmp_path) == []
 
 
+def test_the_baseline_can_be_named_by_its_report_name_or_its_spec():
+    from eval.compare import baseline_label
+
+    table = {"moruss": "moruss", "train96": "zoo:ppo/train96", "model": "runs/a/model.zip"}
+    assert baseline_label(table, None) == "moruss"
+    assert baseline_label(table, "train96") == baseline_label(table, "zoo:ppo/train96") == "train96"
+    assert baseline_label(table, "runs/a/model.zip") == "model"
+    with pytest.raises(UnknownNameError, match="baseline='zoo:ppo/train'"):
+        baseline_label(table, "zoo:ppo/train")
+
+
 def test_env_without_subjects_or_render(tmp_path):
     with pytest.warns(UserWarning, match="takes no 'subjects'"):
         run_compare(
