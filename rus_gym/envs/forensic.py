@@ -45,7 +45,8 @@ zero by ``max_tilt_step_deg`` per step and the depth is the law's.
 ``"image"``: ``Box(0, 255, (1, 128, 128), uint8)`` (the B-mode frame); ``"features"``: :data:`FEATURES`
 (coverage so far, force, force error, tilts, depth, the law's depth, progress, on-a-line and contact flags, the
 bearing and distance of the *estimated* target centroid (the registered atlas, not the ground truth) in the
-probe frame, the face's coupling in 8 bins); ``"dict"``: both.
+probe frame, the face's coupling in 8 bins, the tilts' last change: without it a policy of the observation could
+not tell fanning out from fanning back, so it could not sweep); ``"dict"``: both.
 
 ## Rewards
 ``r = Σ_k r_k``, each in ``info["reward_<k>"]``:
@@ -143,6 +144,8 @@ FEATURES = FeatureTable([
             "unit vector to the estimated target centroid in the probe frame", size=3),
     Feature("target_distance", 0.0, 5.0, lambda e: e._bearing[3], "distance to the estimated centroid / 0.2 m"),
     Feature("coupling", 0.0, 1.0, lambda e: e._column_coupling, "per-column coupling of the face", size=N_COLUMN_BINS),
+    Feature("tilt_rate", -1.0, 1.0, lambda e: e._cmd.tilt_rate / e.max_tilt_step,
+            "the last step's change of the in-plane and out-of-plane tilts / max_tilt_step", size=2),
 ])
 """The ``features`` observation, declared once."""
 FEATURE_NAMES = FEATURES.names

@@ -131,6 +131,8 @@ class ProbeCommand:
 
     Per step: ``tilt_in += law_steer·[residual] + a₀·max_tilt_step`` and ``tilt_out += a₁·max_tilt_step``,
     each limited to ±``max_tilt``; ``depth = −law_dz·[residual] + a₂·max_depth`` (the law's Δz > 0 retracts).
+    :attr:`tilt_rate` holds the last step's change of the two tilts (rad), so that an observation can tell a
+    probe fanning out from one fanning back at the same angle.
     """
 
     def __init__(self, max_tilt_step: float, max_tilt: float, max_depth: float):
@@ -143,19 +145,24 @@ class ProbeCommand:
         self.tilt_in = 0.0
         self.tilt_out = 0.0
         self.depth = 0.0
+        self.tilt_rate = np.zeros(2)
 
     def apply(self, action: FloatArray, law_steer: float, law_dz: float, residual: bool) -> None:
+        before = (self.tilt_in, self.tilt_out)
         steer = (law_steer if residual else 0.0) + action[0] * self.max_tilt_step
         self.tilt_in = clip_scalar(self.tilt_in + steer, -self.max_tilt, self.max_tilt)
         self.tilt_out = clip_scalar(self.tilt_out + action[1] * self.max_tilt_step, -self.max_tilt, self.max_tilt)
         self.depth = (-law_dz if residual else 0.0) + action[2] * self.max_depth
+        self.tilt_rate = np.array([self.tilt_in - before[0], self.tilt_out - before[1]])
 
     def return_upright(self, depth: float) -> None:
         """A step without the agent: each tilt moves back towards zero by at most ``max_tilt_step`` and the depth
         offset is ``depth`` (e.g. on a lift planned for the upright probe)."""
+        before = (self.tilt_in, self.tilt_out)
         self.tilt_in -= clip_scalar(self.tilt_in, -self.max_tilt_step, self.max_tilt_step)
         self.tilt_out -= clip_scalar(self.tilt_out, -self.max_tilt_step, self.max_tilt_step)
         self.depth = float(depth)
+        self.tilt_rate = np.array([self.tilt_in - before[0], self.tilt_out - before[1]])
 
     def pose(self, T_planned: FloatArray, indentation: float) -> FloatArray:
         """Eq. 13/16 in the probe frame: ``T_planned`` tilted in and out of plane about the face centre, then
