@@ -59,9 +59,15 @@ def test_probe_command_limits_and_modes():
     for _ in range(5):
         c.apply(np.array([1.0, -1.0, 0.0]), law_steer=0.05, law_dz=0.0, residual=False)
     assert c.tilt_in == 0.25 and c.tilt_out == -0.25  # the accumulated tilts stop at ±max_tilt
+    np.testing.assert_allclose(c.tilt_rate, [0.0, 0.0])  # held at the limits: no change in the last step
     c.apply(np.zeros(3), law_steer=0.05, law_dz=0.001, residual=False)
     assert c.tilt_in == 0.25 and c.depth == 0.0  # absolute: the law is not applied
+    c.apply(np.array([-0.5, 0.3, 0.0]), law_steer=0.0, law_dz=0.0, residual=False)
+    np.testing.assert_allclose(c.tilt_rate, [-0.05, 0.03])  # the last change: fanning back, not out
+    c.return_upright(0.0)
+    np.testing.assert_allclose(c.tilt_rate, [-0.1, 0.1])  # back towards upright at the rate limit
     c.reset()
+    np.testing.assert_allclose(c.tilt_rate, [0.0, 0.0])
     T = c.pose(transform(np.eye(3), [0, 0, 0.1]), indentation=0.003)
     np.testing.assert_allclose(T[:3, 3], [0, 0, 0.103])  # pushed along the beam (+z of the probe)
     assert clip_scalar(float("nan"), 0, 1) != clip_scalar(float("nan"), 0, 1)  # NaN kept, as np.clip
