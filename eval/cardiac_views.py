@@ -11,6 +11,11 @@ With ``--correlation``, it also runs ``isc_admittance`` and ``random`` episodes 
 and reports, frame by frame, the Spearman rank correlation of the env's image-quality signal
 (``info["image_quality"]``) and of Tang's μ0 with the visible heart area (issue #14: ≥ 0.5 for the former).
 
+With ``--heart-prior`` it instead fits RusCardiac-v0's heart prior
+(:data:`rus_gym.envs.cardiac.HEART_PRIOR_OFFSET`): the mean offset, in the body frame, from the centroid of the
+planned probe positions to the heart's centre over the given (training) subjects, its spread, and how far the
+prior lands from each subject's heart.
+
 Writes a JSON summary (``--out``) and prints one row per subject.
 """
 
@@ -75,6 +80,25 @@ def quality_correlation(ids: list[int], policies: Sequence[str] = ("isc_admittan
             "spearman_mu0_vs_heart_area": rho_mu0}
 
 
+def heart_prior_fit(env: Any, ids: Sequence[int]) -> dict[str, Any]:
+    """The heart prior's offset fitted on ``ids``: mean and sd (body frame, m) of heart centre − plan centroid,
+    and, per subject, the distance from the fitted prior to the true centre (the residual a policy faces)."""
+    from rus_gym.anatomy import make_subject
+    from rus_gym.envs.cardiac import plan_centroid
+
+    offsets = []
+    for sid in ids:
+        task = env.unwrapped._build_task(int(sid))
+        heart = np.asarray(make_subject(int(sid)).landmarks["heart"], dtype=np.float64)
+        offsets.append(heart - plan_centroid(task.paths, task.scene.T_body_world))
+    D = np.array(offsets)
+    mean = D.mean(axis=0)
+    resid = np.linalg.norm(D - mean, axis=1)
+    return {"subjects": [int(i) for i in ids], "offset_m": mean.tolist(), "sd_m": D.std(axis=0).tolist(),
+            "residual_mm": {"mean": float(resid.mean() * 1e3), "max": float(resid.max() * 1e3)},
+            "per_subject_offset_m": D.tolist()}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import gymnasium as gym
 
@@ -87,6 +111,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="JSON summary path")
     ap.add_argument("--correlation", action="store_true",
                     help="also the frame-by-frame Spearman ρ of image quality (and μ0) with the visible heart area")
+    ap.add_argument("--heart-prior", action="store_true",
+                    help="fit the env's heart prior offset on these subjects (use training subjects) instead")
     args = ap.parse_args(argv)
     try:
         from rus_gym.cli_args import parse_ids
@@ -96,6 +122,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.heart_prior:
+        fit = heart_prior_fit(env, ids)
+        env.close()
+        mm = np.array(fit["offset_m"]) * 1e3
+        sd = np.array(fit["sd_m"]) * 1e3
+        print(f"roi {args.roi}, {len(ids)} subjects: offset (body frame) "
+              + ", ".join(f"{m:+.1f} ± {d:.1f}" for m, d in zip(mm, sd, strict=True))
+              + f" mm; prior to heart {fit['residual_mm']['mean']:.1f} mm mean, {fit['residual_mm']['max']:.1f} max")
+        if args.out:
+            from rus_gym.files import write_atomic
+
+            write_atomic(Path(args.out), json.dumps({"roi": args.roi, **fit}, indent=1).encode())
+            print(f"wrote {args.out}")
+        return 0
     rows = []
     print(f"{'subject':>8} {'heart in sector':>16} {'visible heart area':>19}  per path")
     for sid in ids:

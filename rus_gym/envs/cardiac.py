@@ -26,7 +26,7 @@ darkens that side of the sector — a runaway the ISC would chase). In residual 
 
 ## Observation Space
 ``obs_mode="image"``: ``Box(0, 255, (1, 128, 128), uint8)`` — the scan-converted B-mode frame.
-``obs_mode="features"``: ``Box(FEATURE_LOW, FEATURE_HIGH, (93,), float32)``, declared once in :data:`FEATURES`
+``obs_mode="features"``: ``Box(FEATURE_LOW, FEATURE_HIGH, (97,), float32)``, declared once in :data:`FEATURES`
 (names :data:`FEATURE_NAMES`):
 the 24 sub-region means μ_j and μ0 of Tang's annulus Ω (Eq. 14, grey values in [0, 1]); the probe's
 force/torque in its own frame (N/10, N·m); the accumulated in-plane and out-of-plane tilts and the depth
@@ -36,7 +36,10 @@ steering increment and the admittance Δz, both expressed in action units — an
 image: the change of μ0 over the last step and over the last 5 steps, the change of both tilts over the
 last 5 steps (in units of ``max_tilt``; both changes restart at each path) and the previous action
 (zeros after reset); last a coarse picture of the frame, the mean grey of a 6 × 8 polar grid over the sector
-(:data:`GRID_RINGS`), so that a policy on features can tell where the dark blood pools lie.
+(:data:`GRID_RINGS`), so that a policy on features can tell where the dark blood pools lie; and the bearing
+(unit vector in the probe frame) and distance (/ 0.2 m) of the plan's heart prior (:func:`heart_prior`: the
+planned positions' centroid plus a mean offset fitted on training subjects — what the pipeline knows, not the
+subject's true heart), so that a policy can tell which way to steer.
 ``obs_mode="dict"``: ``{"image": …, "features": …}``.
 
 ## Rewards
@@ -86,6 +89,8 @@ episode metrics an evaluation report opens with, ``CardiacEnv.baselines`` the pa
   ``parasternal`` ROI by default, visibility after TGC, echo appearance, the heart-area image quality and a
   93-entry ``features`` vector (the 6 × 8 sector grid). Agents trained before it do not load on it (their
   observation has 45 entries); the shipped agent was retrained.
+* v0, revised again (issue #14 item 6): the ``features`` gained the plan's heart prior (bearing and distance,
+  97 entries); agents on the 93-entry vector do not load on it, and the shipped agent was retrained.
 """
 
 from __future__ import annotations
@@ -156,6 +161,9 @@ FEATURES = FeatureTable([
             size=3),
     Feature("grid", 0.0, 1.0, lambda e: e._grid, "mean grey of a 6 × 8 polar grid over the sector (range bands "
             "1–16 cm, near to far; angular cells −θ to +θ)", size=len(GRID_RINGS) * GRID_SECTORS),
+    Feature("heart_prior_bearing", -1.0, 1.0, lambda e: e._bearing[:3],
+            "unit vector to the plan's heart prior (:func:`heart_prior`, not the ground truth), probe frame", size=3),
+    Feature("heart_prior_distance", 0.0, 5.0, lambda e: e._bearing[3], "distance to the heart prior / 0.2 m"),
 ])
 """The ``features`` observation, declared once: names, bounds and how each entry is computed."""
 FEATURE_NAMES: tuple[str, ...] = FEATURES.names
@@ -163,6 +171,34 @@ FEATURE_NAMES: tuple[str, ...] = FEATURES.names
 FEATURE_INDEX = FEATURES.index
 FEATURE_LOW = FEATURES.low
 FEATURE_HIGH = FEATURES.high
+
+
+HEART_PRIOR_OFFSET: Mapping[str, tuple[float, float, float]] = {
+    "parasternal": (-0.0116, 0.0262, -0.0622),  # train 0–95: sd 8.2, 14.6, 13.4 mm; 19.9 mm from the heart on average
+    "tang2024": (-0.0110, 0.0937, -0.0658),  # train 0–19: sd 10.0, 23.6, 18.7 mm; 29.6 mm on average
+}
+"""Per ROI preset, the mean offset (body frame, m) from the centroid of the planned probe positions to the heart's
+centre (``landmarks["heart"]``) over training subjects:
+``python -m eval.cardiac_views --heart-prior --subjects 0-95 [--roi tang2024 --subjects 0-19]``. Only training
+subjects enter it, so on val, test and ood subjects it is a prior, not the answer."""
+
+
+def plan_centroid(paths: Sequence[NDArray[np.float64]], T_body_world: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Centroid of all planned probe positions (``paths``: N×4×4 ``T_world_probe`` each) in the body frame."""
+    P = np.concatenate([np.asarray(p)[:, :3, 3] for p in paths])
+    c = P.mean(axis=0)
+    return np.asarray(T_body_world[:3, :3] @ c + T_body_world[:3, 3], dtype=np.float64)
+
+
+def heart_prior(paths: Sequence[NDArray[np.float64]], T_body_world: NDArray[np.float64],
+                roi: str) -> NDArray[np.float64]:
+    """Where the plan expects the heart (world frame): the planned probe positions' centroid plus the ``train``
+    split's mean offset for the ROI preset (:data:`HEART_PRIOR_OFFSET`). It uses only what the pipeline has —
+    the plan from the camera and keypoints — like the forensic env's registered atlas: a policy on ``features``
+    learns where to steer from it without seeing the subject's true anatomy."""
+    c_body = plan_centroid(paths, T_body_world) + np.asarray(HEART_PRIOR_OFFSET[roi])
+    T_world_body = np.linalg.inv(T_body_world)
+    return np.asarray(T_world_body[:3, :3] @ c_body + T_world_body[:3, 3], dtype=np.float64)
 
 
 class SectorGrid:
@@ -195,6 +231,7 @@ class CardiacTask:
     paths: list[NDArray[np.float64]]  # each (N, 4, 4) T_world_probe along the path, equal arc length
     heart_labels: NDArray[np.uint8]
     grid: Any  # the coarse sector grid (GRID_RINGS × GRID_SECTORS cells) as one ObservationRegion-like index map
+    heart_prior: NDArray[np.float64]  # (3,) world: where the plan expects the heart (:func:`heart_prior`)
     heart_lut: NDArray[np.bool_] = field(init=False, repr=False)  # (256,) True at the heart's labels
     apex_px: tuple[float, float] = field(init=False)  # the probe's image apex (constant, costly per step)
     sector_px: int = field(init=False)  # pixels of the field of view (the heart area's denominator)
@@ -313,7 +350,7 @@ class CardiacEnv(RusEnv):
         heart = np.array([label("myocardium"), label("blood")], dtype=np.uint8)
         grid = SectorGrid([ObservationRegion.for_probe(probe, r0, r1, m=GRID_SECTORS) for r0, r1 in GRID_RINGS])
         return CardiacTask(subject_id=subject_id, scene=scene, sim=sim, isc=region, paths=paths, heart_labels=heart,
-                           grid=grid)
+                           grid=grid, heart_prior=heart_prior(paths, scene.T_body_world, self.roi))
 
     # ------------------------------------------------------------------------------------------------------
     # episode
@@ -358,8 +395,13 @@ class CardiacEnv(RusEnv):
         task: CardiacTask = self.task
         sc = task.scene
         self._reading = reading = ProbeReading.read(sc, task.sim.probe.n_lines)
-        T_body_probe = sc.T_body_world @ sc.T_world_probe()
+        T_world_probe = sc.T_world_probe()
+        T_body_probe = sc.T_body_world @ T_world_probe
         self._frame = task.sim.render(T_body_probe, reading.coupling, force=reading.force, t=sc.time)
+        # the plan's heart prior in the probe frame (where to steer; not the ground truth)
+        d = T_world_probe[:3, :3].T @ (task.heart_prior - T_world_probe[:3, 3])
+        dist = float(np.linalg.norm(d))
+        self._bearing = np.concatenate([d / max(dist, 1e-9), [dist / 0.2]])
         mu, mu0 = task.isc.means(self._frame.bmode)
         self._mu, self._mu0 = mu, mu0
         self._grid = task.grid.means(self._frame.bmode)

@@ -212,3 +212,53 @@ def test_roi_presets_match_the_window_volumes_and_the_paper_ratios_stay():
     assert roi_ratios("tang2024") == (G1E_RATIO, G1G3_RATIO, WIDTH_RATIO, 0.0) == (0.4, 0.25, 0.3, 0.0)
     with pytest.raises(UnknownNameError, match="parasternal"):
         roi_ratios("parasternl")
+
+
+def test_heart_prior_is_the_plan_centroid_plus_the_offset_in_the_body_frame():
+    """heart_prior: the planned positions' centroid taken into the body frame, the preset's offset added there,
+    and the point brought back to the world — checked with a rotated, shifted body frame."""
+    from rus_gym.envs.cardiac import HEART_PRIOR_OFFSET, heart_prior, plan_centroid
+
+    rng = np.random.default_rng(0)
+    c, s = np.cos(0.7), np.sin(0.7)
+    T_body_world = np.eye(4)
+    T_body_world[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    T_body_world[:3, 3] = [0.3, -0.2, 0.1]
+    paths = []
+    for n in (5, 9):
+        P = np.tile(np.eye(4), (n, 1, 1))
+        P[:, :3, 3] = rng.normal(size=(n, 3))
+        paths.append(P)
+    allp = np.concatenate([p[:, :3, 3] for p in paths])
+    centroid_body = T_body_world[:3, :3] @ allp.mean(axis=0) + T_body_world[:3, 3]
+    assert plan_centroid(paths, T_body_world) == pytest.approx(centroid_body)
+    for roi, off in HEART_PRIOR_OFFSET.items():
+        world = heart_prior(paths, T_body_world, roi)
+        back = T_body_world[:3, :3] @ world + T_body_world[:3, 3]
+        assert back == pytest.approx(centroid_body + np.asarray(off))
+
+
+def test_heart_prior_bearing_is_the_plan_prior_in_the_probe_frame_near_but_not_at_the_heart():
+    """The features' heart_prior_bearing/distance are the plan's prior seen from the probe (recomputed here from
+    the probe pose); the prior lies within a few centimetres of the true heart centre but is not it."""
+    from rus_gym.anatomy import make_subject
+
+    env = gym.make("RusCardiac-v0", subjects=SUBJECT, obs_mode="features")
+    try:
+        obs, _ = env.reset(seed=0)
+        u = env.unwrapped
+        i = FEATURE_INDEX["heart_prior_bearing_0"]
+        for _ in range(3):
+            T = u.task.scene.T_world_probe()
+            d = T[:3, :3].T @ (u.task.heart_prior - T[:3, 3])
+            assert obs[i:i + 3] == pytest.approx(d / np.linalg.norm(d), abs=1e-5)
+            assert obs[FEATURE_INDEX["heart_prior_distance"]] == pytest.approx(np.linalg.norm(d) / 0.2, abs=1e-5)
+            assert d[2] > 0.0  # ahead of the probe, into the body
+            obs, *_ = env.step(np.zeros(3))
+        subject = make_subject(SUBJECT[0])
+        T_wb = np.linalg.inv(u.task.scene.T_body_world)
+        heart = T_wb[:3, :3] @ subject.landmarks["heart"] + T_wb[:3, 3]
+        miss = np.linalg.norm(u.task.heart_prior - heart)
+        assert 1e-3 < miss < 0.045
+    finally:
+        env.close()

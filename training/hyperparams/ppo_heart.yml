@@ -1,5 +1,5 @@
 # PPO for RusCardiac-v0 on features, rewarded for the visible heart area (issue #14): the shipped agent's run.
-# Against ppo.yml's features entry: a wider net for the 93 features (incl. the 6 × 8 sector grid), more
+# Against ppo.yml's features entry: a wider net for the 97 features (incl. the 6 × 8 sector grid and the heart prior), more
 # exploration (log_std_init −0.5, ent_coef 0.005) — a random walk of the tilts already sees 24 % more heart
 # than the paper's law on val subjects, so the search must be tried — and the format of training/config.py.
 RusCardiac-v0:
