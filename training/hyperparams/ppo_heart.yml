@@ -1,7 +1,8 @@
 # PPO for RusCardiac-v0 on features, rewarded for the visible heart area (issue #14): the shipped agent's run.
-# Against ppo.yml's features entry: a wider net for the 97 features (incl. the 6 × 8 sector grid and the heart prior), more
-# exploration (log_std_init −0.5, ent_coef 0.005) — a random walk of the tilts already sees 24 % more heart
-# than the paper's law on val subjects, so the search must be tried — and the format of training/config.py.
+# Against ppo.yml's features entry: a wider net for the 97 features (incl. the 6 × 8 sector grid and the heart
+# prior), and little exploration noise (log_std_init −1.5, no entropy bonus): a scripted steer towards the heart
+# prior at a quarter of the per-step tilt limit sees 14 % more heart on val at the law's force, while the
+# earlier run's noise (log_std_init −0.5, ent_coef 0.005) taught tilts at the limit and 1.1 N force RMSE.
 RusCardiac-v0:
   n_timesteps: 500000
   n_envs: 2
@@ -15,9 +16,9 @@ RusCardiac-v0:
   gae_lambda: 0.95
   learning_rate: 3.0e-4
   clip_range: 0.2
-  ent_coef: 0.005
+  ent_coef: 0.0
   max_grad_norm: 0.5
   policy_kwargs:
     net_arch: {pi: [128, 128], vf: [128, 128]}
     activation_fn: Tanh
-    log_std_init: -0.5
+    log_std_init: -1.5
