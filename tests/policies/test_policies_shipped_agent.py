@@ -21,7 +21,7 @@ def evaluation():  # type: ignore[no-untyped-def]
 
 
 def test_shipped_agent_loads_and_scans_the_current_env(evaluation) -> None:  # type: ignore[no-untyped-def]
-    """The agent was trained on this env's observation (93 features): it loads, scans every test episode to
+    """The agent was trained on this env's observation (97 features): it loads, scans every test episode to
     the end without a force abort, and keeps the force within 2 N RMS."""
     summary = evaluation.results["summary"]["zoo:ppo"]
     assert summary["terminated"]["mean"] == 0.0
