@@ -108,9 +108,10 @@ from rus_gym.control.isc import MU0_GATE
 from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
-from rus_gym.envs.scan import PathFollower, ProbeCommand, place_probe
+from rus_gym.envs.scan import PathFollower, ProbeCommand, bearing, place_probe
 from rus_gym.envs.sensing import ProbeReading
 from rus_gym.errors import check_choice
+from rus_gym.geometry import apply, invert
 
 N_REGIONS = 24
 GRID_RINGS = ((0.01, 0.035), (0.035, 0.06), (0.06, 0.085), (0.085, 0.11), (0.11, 0.135), (0.135, 0.16))
@@ -185,9 +186,7 @@ subjects enter it, so on val, test and ood subjects it is a prior, not the answe
 
 def plan_centroid(paths: Sequence[NDArray[np.float64]], T_body_world: NDArray[np.float64]) -> NDArray[np.float64]:
     """Centroid of all planned probe positions (``paths``: N×4×4 ``T_world_probe`` each) in the body frame."""
-    P = np.concatenate([np.asarray(p)[:, :3, 3] for p in paths])
-    c = P.mean(axis=0)
-    return np.asarray(T_body_world[:3, :3] @ c + T_body_world[:3, 3], dtype=np.float64)
+    return apply(T_body_world, np.concatenate([np.asarray(p)[:, :3, 3] for p in paths]).mean(axis=0))
 
 
 def heart_prior(paths: Sequence[NDArray[np.float64]], T_body_world: NDArray[np.float64],
@@ -197,8 +196,7 @@ def heart_prior(paths: Sequence[NDArray[np.float64]], T_body_world: NDArray[np.f
     the plan from the camera and keypoints — like the forensic env's registered atlas: a policy on ``features``
     learns where to steer from it without seeing the subject's true anatomy."""
     c_body = plan_centroid(paths, T_body_world) + np.asarray(HEART_PRIOR_OFFSET[roi])
-    T_world_body = np.linalg.inv(T_body_world)
-    return np.asarray(T_world_body[:3, :3] @ c_body + T_world_body[:3, 3], dtype=np.float64)
+    return apply(invert(T_body_world), c_body)
 
 
 class SectorGrid:
@@ -399,9 +397,7 @@ class CardiacEnv(RusEnv):
         T_body_probe = sc.T_body_world @ T_world_probe
         self._frame = task.sim.render(T_body_probe, reading.coupling, force=reading.force, t=sc.time)
         # the plan's heart prior in the probe frame (where to steer; not the ground truth)
-        d = T_world_probe[:3, :3].T @ (task.heart_prior - T_world_probe[:3, 3])
-        dist = float(np.linalg.norm(d))
-        self._bearing = np.concatenate([d / max(dist, 1e-9), [dist / 0.2]])
+        self._bearing = bearing(T_world_probe, task.heart_prior)
         mu, mu0 = task.isc.means(self._frame.bmode)
         self._mu, self._mu0 = mu, mu0
         self._grid = task.grid.means(self._frame.bmode)

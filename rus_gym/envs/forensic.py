@@ -107,7 +107,7 @@ from rus_gym.envs._coverage import mark_voxels
 from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
-from rus_gym.envs.scan import PathFollower, ProbeCommand, clip_scalar
+from rus_gym.envs.scan import PathFollower, ProbeCommand, bearing, clip_scalar
 from rus_gym.envs.sensing import ProbeReading
 from rus_gym.errors import check_choice
 
@@ -488,9 +488,7 @@ class ForensicEnv(RusEnv):
         self._new = self._mark_coverage(T_body_probe)
         self._n_filled += self._new
         # the estimated target centroid (registered atlas) in the probe frame
-        d = T_world_probe[:3, :3].T @ (self._plan.centroid - T_world_probe[:3, 3])
-        dist = float(np.linalg.norm(d))
-        self._bearing = np.concatenate([d / max(dist, 1e-9), [dist / 0.2]])
+        self._bearing = bearing(T_world_probe, self._plan.centroid)
         # MORUSS's P force law: on the lines it holds f_target (pressing until it feels the skin); on a lift it
         # only backs off a contact the lift runs into, and its offset returns to zero otherwise
         self._on_line = self._line_at()

@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from rus_gym.world.scene import Scene
 
 __all__ = ["CONTROL_HZ", "FORCE_CHUNKS", "FORCE_HZ", "IMAGE_HZ", "MultiRateLoop", "PathFollower", "ProbeCommand",
-           "clip_scalar", "path_length", "place_probe"]
+           "bearing", "clip_scalar", "path_length", "place_probe"]
 
 CONTROL_HZ = 30.0
 """Robot target update rate (Tang section 3); one env step is one control period."""
@@ -48,6 +48,14 @@ def clip_scalar(x: float, lo: float, hi: float) -> float:
         return float(x)
     m = x if x >= lo else lo
     return float(m if m <= hi else hi)
+
+
+def bearing(T_world_probe: FloatArray, point: FloatArray, scale: float = 0.2) -> FloatArray:
+    """``point`` (world) seen from the probe: the unit vector to it in the probe frame and its distance /
+    ``scale`` (m), as one (4,) array — how the envs' features point a policy at an estimated target."""
+    d = T_world_probe[:3, :3].T @ (point - T_world_probe[:3, 3])
+    dist = float(np.linalg.norm(d))
+    return np.concatenate([d / max(dist, 1e-9), [dist / scale]])
 
 
 def path_length(path: FloatArray) -> float:
