@@ -81,10 +81,12 @@ def quality_correlation(ids: list[int], policies: Sequence[str] = ("isc_admittan
 
 
 def heart_prior_fit(env: Any, ids: Sequence[int]) -> dict[str, Any]:
-    """The heart prior's offset fitted on ``ids``: mean and sd (body frame, m) of heart centre − plan centroid,
-    and, per subject, the distance from the fitted prior to the true centre (the residual a policy faces)."""
+    """The heart prior's offset fitted on ``ids``: mean and sd (body frame, m) of heart centre − plan centroid;
+    the distance from that fitted prior to each true centre; and the distance from the env's shipped prior
+    (:data:`~rus_gym.envs.cardiac.HEART_PRIOR_OFFSET` of the env's ROI) — the residual a policy faces on
+    subjects outside the fit."""
     from rus_gym.anatomy import make_subject
-    from rus_gym.envs.cardiac import plan_centroid
+    from rus_gym.envs.cardiac import HEART_PRIOR_OFFSET, plan_centroid
 
     offsets = []
     for sid in ids:
@@ -94,8 +96,10 @@ def heart_prior_fit(env: Any, ids: Sequence[int]) -> dict[str, Any]:
     D = np.array(offsets)
     mean = D.mean(axis=0)
     resid = np.linalg.norm(D - mean, axis=1)
+    shipped = np.linalg.norm(D - np.asarray(HEART_PRIOR_OFFSET[env.unwrapped.roi]), axis=1)
     return {"subjects": [int(i) for i in ids], "offset_m": mean.tolist(), "sd_m": D.std(axis=0).tolist(),
             "residual_mm": {"mean": float(resid.mean() * 1e3), "max": float(resid.max() * 1e3)},
+            "shipped_prior_to_heart_mm": {"mean": float(shipped.mean() * 1e3), "max": float(shipped.max() * 1e3)},
             "per_subject_offset_m": D.tolist()}
 
 
@@ -127,9 +131,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         env.close()
         mm = np.array(fit["offset_m"]) * 1e3
         sd = np.array(fit["sd_m"]) * 1e3
+        own, env_prior = fit["residual_mm"], fit["shipped_prior_to_heart_mm"]
         print(f"roi {args.roi}, {len(ids)} subjects: offset (body frame) "
               + ", ".join(f"{m:+.1f} ± {d:.1f}" for m, d in zip(mm, sd, strict=True))
-              + f" mm; prior to heart {fit['residual_mm']['mean']:.1f} mm mean, {fit['residual_mm']['max']:.1f} max")
+              + f" mm; fitted prior to heart {own['mean']:.1f} mm mean, {own['max']:.1f} max; "
+              f"the env's prior to heart {env_prior['mean']:.1f} mm mean, {env_prior['max']:.1f} max")
         if args.out:
             from rus_gym.files import write_atomic
 
