@@ -6,6 +6,8 @@ A spec is
 * a baseline the env declares (``env.unwrapped.baselines``; RusCardiac-v0: ``isc_admittance``, ``admittance``,
   ``none``, ``random``) → :func:`policies.baselines.make_baseline`;
 * ``zoo:ALGO`` → the shipped agent ``f"{env_id}/{ALGO}"`` (:func:`policies.zoo.load`);
+* ``scripted:NAME`` → a hand-written law of the env's features beyond the papers' (:mod:`policies.scripted`;
+  RusForensic-v0: ``fan_sweep``);
 * a path to an SB3 ``.zip`` (:func:`policies.zoo.load_file`);
 * a name registered with :func:`register_policy` (tests, plug-in modules given to ``--gym-packages``).
 
@@ -60,10 +62,10 @@ def suite_baseline_names() -> list[str]:
 def register_policy(name: str, factory: PolicyFactory) -> None:
     """Make ``name`` a policy spec: ``factory(env)`` builds the policy (tests, plug-in modules)."""
     reserved = suite_baseline_names()
-    if not name or "," in name or name.startswith("zoo:") or is_path_spec(name) or name in reserved:
+    if not name or "," in name or name.startswith(("zoo:", "scripted:")) or is_path_spec(name) or name in reserved:
         raise ValueError(
             f"name={name!r} cannot be registered; allowed: a non-empty name without ',' or '/' that is neither "
-            f"'zoo:…', a .zip path, nor a baseline of the suite ({', '.join(reserved)})"
+            f"'zoo:…', 'scripted:…', a .zip path, nor a baseline of the suite ({', '.join(reserved)})"
         )
     _REGISTERED[name] = factory
 
@@ -103,6 +105,10 @@ def resolve_policy(
         from policies import zoo
 
         return with_obs_normalisation(zoo.load(f"{env_id}/{spec[4:]}", env=env))
+    if spec.startswith("scripted:") and len(spec) > 9:
+        from policies.scripted import make_scripted
+
+        return make_scripted(spec[9:], env, env_id)
     if is_path_spec(spec):
         path = Path(spec)
         if not path.is_file():
@@ -110,7 +116,10 @@ def resolve_policy(
         from policies import zoo
 
         return with_obs_normalisation(zoo.load_file(path, env_id, env=env))
-    raise UnknownNameError("policies", spec, [*baselines, *sorted(table), "zoo:<algo>", "<path>.zip"])
+    from policies.scripted import scripted_names
+
+    scripted = [f"scripted:{n}" for n in scripted_names(env_id)]
+    raise UnknownNameError("policies", spec, [*baselines, *sorted(table), *scripted, "zoo:<algo>", "<path>.zip"])
 
 
 def policy_env_kwargs(

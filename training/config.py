@@ -388,6 +388,8 @@ class TrainConfig:
         init_from: a model ``.zip`` whose weights (and VecNormalize statistics) the new run starts from
             (:mod:`training.warm_start`), or ``None`` for a fresh policy.
         init_new_features: observation features ``init_from`` was not trained with (names or indices).
+        bc_expert: a policy spec the new policy is first cloned from (:mod:`training.bc`), or ``None``.
+        bc_timesteps: env steps of the expert's demonstrations (with ``bc_expert``).
     """
 
     algo: str
@@ -405,6 +407,8 @@ class TrainConfig:
     vec: str = "subproc"
     init_from: str | None = None
     init_new_features: tuple[str, ...] = ()
+    bc_expert: str | None = None
+    bc_timesteps: int = 0
 
     def __post_init__(self) -> None:
         check_choice("algo", self.algo, ALGOS)
@@ -427,6 +431,15 @@ class TrainConfig:
         object.__setattr__(self, "init_new_features", tuple(str(n) for n in self.init_new_features))
         if self.init_new_features and self.init_from is None:
             raise ValueError(f"init_new_features={list(self.init_new_features)!r} needs init_from (a model .zip)")
+        if self.bc_expert is not None:
+            if not isinstance(self.bc_timesteps, int) or isinstance(self.bc_timesteps, bool) or self.bc_timesteps < 1:
+                raise ValueError(f"bc_timesteps={self.bc_timesteps!r} is not valid; allowed: a positive integer "
+                                 "with bc_expert")
+            if self.init_from is not None:
+                raise ValueError(f"bc_expert={self.bc_expert!r} and init_from={self.init_from!r}; allowed: one way "
+                                 "to start the policy")
+        elif self.bc_timesteps:
+            raise ValueError(f"bc_timesteps={self.bc_timesteps!r} needs bc_expert (a policy spec)")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, YAML-serialisable form."""

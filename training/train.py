@@ -25,7 +25,9 @@ SIGINT and SIGTERM stop training at the next env step and save a checkpoint (exi
 ``--resume DIR`` continues from the latest checkpoint with the same configuration and the remaining
 timesteps (``--timesteps`` may raise the total). ``--init-from MODEL [--init-new-features NAME …]`` starts a new
 run from a trained model's weights, also after features were added to the env's observation
-(:mod:`training.warm_start`; recorded in ``DIR/warm_start.json``). A model file runs code when it is loaded: resume
+(:mod:`training.warm_start`; recorded in ``DIR/warm_start.json``). ``--bc-expert SPEC --bc-timesteps N`` first
+clones the new policy from an expert's ``N`` steps on the training envs (:mod:`training.bc`; ``DIR/bc_model.zip``,
+``DIR/bc.json``), then trains it by RL. A model file runs code when it is loaded: resume
 only runs you trust.
 
 Fine-tuning (a curriculum): ``--resume DIR --timesteps N --env-kwargs k:v …`` continues the run on a changed
@@ -106,6 +108,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         help="with --init-from: observation features the model was not trained with (names or indices)",
     )
     p.add_argument(
+        "--bc-expert", metavar="SPEC",
+        help="clone the new policy from this policy spec first, e.g. scripted:fan_sweep (training.bc)",
+    )
+    p.add_argument("--bc-timesteps", type=int, help="with --bc-expert: env steps of demonstrations")
+    p.add_argument(
         "--eval-freq", type=int, help="evaluate on val every N total steps, 0: never (default 10000)"
     )
     p.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 5)")
@@ -175,6 +182,8 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
         vec=args.vec or "subproc",
         init_from=str(Path(args.init_from).resolve()) if args.init_from is not None else None,
         init_new_features=tuple(args.init_new_features or ()),
+        bc_expert=args.bc_expert,
+        bc_timesteps=args.bc_timesteps if args.bc_timesteps is not None else 0,
     )
 
 
@@ -195,6 +204,8 @@ def resume_config(args: argparse.Namespace) -> TrainConfig:
             "checkpoint_freq",
             "init_from",
             "init_new_features",
+            "bc_expert",
+            "bc_timesteps",
         )
         if getattr(args, n) is not None
     ]
@@ -371,6 +382,29 @@ def _warm_start(model: BaseAlgorithm, config: TrainConfig) -> None:
     (Path(config.out) / "warm_start.json").write_text(json.dumps(record, indent=2))
 
 
+def _behaviour_clone(model: BaseAlgorithm, train_env: VecEnv, config: TrainConfig) -> float:
+    """Clone ``model`` from ``config.bc_expert`` on the training envs (:mod:`training.bc`); returns the wall
+    time. The expert is built for an env made here (a policy spec needs the env's feature table)."""
+    import gymnasium as gym
+
+    from policies.registry import resolve_policy
+
+    from .bc import behaviour_clone
+    from .envs import split_env_kwargs
+
+    assert config.bc_expert is not None
+    probe_env = gym.make(config.env_id, **split_env_kwargs(config.env_id, thaw(config.env_kwargs), "train"))
+    try:
+        expert = resolve_policy(config.bc_expert, probe_env, config.env_id, seed=config.seed)
+    finally:
+        probe_env.close()
+    record = behaviour_clone(model, train_env, expert, config.bc_timesteps, config.out, config.bc_expert)
+    rmse = record["val_action_rmse"]
+    print(f"cloned {config.bc_expert} from {record['steps']} steps in {record['wall_s']:.0f} s "
+          f"(held-out action RMSE {rmse}): {Path(config.out) / 'bc_model.zip'}", file=sys.stderr)
+    return float(record["wall_s"])
+
+
 class _FirstFalseStops(CallbackList):
     """A CallbackList that stops at the first callback returning ``False`` (so no evaluation or
     checkpoint runs after a stop signal)."""
@@ -493,12 +527,13 @@ def train(
         model = build_model(config, train_env, checkpoint)
         if checkpoint is None and config.init_from is not None:
             _warm_start(model, config)
+        bc_s = _behaviour_clone(model, train_env, config) if checkpoint is None and config.bc_expert else 0.0
         skipped = SkippedSubjects()
         callback_list, stopper = build_callbacks(config, model, eval_env, stop, progress, skipped)
         for cb in callbacks:
             cb.n_calls = int(model.num_timesteps) // config.n_envs
             callback_list.callbacks.append(cb)
-        elapsed = learn(model, config, callback_list, resume) if not stop.requested else 0.0
+        elapsed = bc_s + (learn(model, config, callback_list, resume) if not stop.requested else 0.0)
         if stop.requested and stopper.started:
             model.num_timesteps = stopper.learned_timesteps  # drop a cut-short on-policy rollout
         return finish(model, config, elapsed, stop.signum, skipped)

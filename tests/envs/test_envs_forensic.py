@@ -216,6 +216,54 @@ def test_absolute_mode_replaces_the_law_and_residual_adds_to_it(moruss):
     assert depth["residual"][0] == pytest.approx(depth["residual"][1], abs=1e-15)  # the law's offset, added
 
 
+def test_the_scripted_fan_sweep_fans_between_its_limits_and_covers_more_than_moruss(moruss):
+    """``scripted:fan_sweep`` (policies.scripted): on the lines the out-of-plane tilt sweeps between ±amp and
+    turns at both limits; from the same base (seed 0) it images more of the liver than the paper's scan, and
+    the force term holds the force."""
+    from policies.registry import resolve_policy
+
+    env, (_, law_infos, _, _) = moruss
+    policy = resolve_policy("scripted:fan_sweep", env, "RusForensic-v0")
+    obs, _ = env.reset(seed=0)
+    tilts, infos, done = [], [], False
+    while not done:
+        action, _ = policy.predict(obs)
+        obs, _, term, trunc, info = env.step(action)
+        infos.append(info)
+        if info["on_line"]:
+            tilts.append(np.rad2deg(env._cmd.tilt_out))
+        done = term or trunc
+    assert not term
+    tilts = np.array(tilts)
+    limit = np.rad2deg(env.max_tilt) * policy.limit
+    assert tilts.max() == pytest.approx(limit, abs=0.6) and tilts.min() == pytest.approx(-limit, abs=0.6)
+    steps = np.sign(np.diff(tilts))
+    steps = steps[steps != 0]
+    assert np.sum(steps[1:] != steps[:-1]) >= 6  # it sweeps back and forth, not once to a limit
+    gain = infos[-1]["final_coverage"] - law_infos[-1]["final_coverage"]
+    assert gain > 0.05
+    f = np.array([i["force"] for i in infos if i["on_line"] and i["in_contact"]])
+    assert abs(np.median(f) - 2.5) < 0.5
+
+
+def test_the_scripted_fan_sweep_needs_the_residual_mode_and_valid_parameters(moruss):
+    from policies.scripted import FanSweep
+
+    env = moruss[0]
+    with pytest.raises(ValueError, match="amp_deg=20"):
+        FanSweep(env, amp_deg=20.0)
+    with pytest.raises(ValueError, match="rate=0"):
+        FanSweep(env, rate=0.0)
+    with pytest.raises(ValueError, match="features of shape"):
+        FanSweep(env).actions(np.zeros((2, 3)))
+    env.action_mode = ActionMode.ABSOLUTE
+    try:
+        with pytest.raises(ValueError, match="action_mode='absolute'"):
+            FanSweep(env)
+    finally:
+        env.action_mode = ActionMode.RESIDUAL
+
+
 def test_bad_arguments_name_the_value():
     with pytest.raises(UnknownNameError, match="spleen"):
         ForensicEnv(subjects=[SUBJECT], targets=("liver", "spleen"))

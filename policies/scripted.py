@@ -1,0 +1,116 @@
+"""Scripted policies: hand-written feedback laws of the ``features`` observation beyond the papers' baselines.
+
+They are comparison rows (``eval.compare --policies scripted:fan_sweep``) and experts for imitation
+(``training.train --bc-expert scripted:fan_sweep``, :mod:`training.bc`). Each is a function of the current
+observation only — no hidden state — so that a network policy of the same observation can represent it
+exactly, and it behaves as SB3's ``predict`` does on single and batched observations.
+
+``fan_sweep`` (RusForensic-v0, residual mode): the paper's outlook (MORUSS IV-C, "adaptive probe orientation
+to optimize acoustic windows") as a sonographer's sweep. Along every line the probe fans out of plane between
+±``amp_deg`` at ``rate`` of the tilt-rate limit per step; the direction is the sign of the last step's change
+(``tilt_rate_1``; upward from rest) and turns at the limits. The depth adds a proportional term on the force
+error to the paper's integrating P law (``k_p`` 0.2 mm/N per period): ``depth_gain`` of the depth range per unit
+of ``(f − f_target)/f_target`` (0.3 of 10 mm per 2.5 N: 1.2 mm/N), which holds the force while the face rolls.
+Chosen on train subjects only (liver, seed 0, one episode each; ``/tmp`` scripts, figures in issue #16's note):
+on subjects 6–9 and 11–14, ±14° at 0.5 of the rate limit with this gain covers +4 to +17 points more of the liver
+than ``moruss`` at a lower force RMSE on every subject. The same fan without the depth term costs about 0.02 N
+over the law, at 1° per step about 0.19 N; ±15° (the tilt limit) lost coverage on subject 11, and a gain of 0.5
+(2 mm/N) made the force loop ring (0.8–1.0 N RMSE).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from rus_gym.errors import UnknownNameError
+
+__all__ = ["SCRIPTED", "FanSweep", "make_scripted", "scripted_names"]
+
+
+def _unwrapped(env: Any) -> Any:
+    base = getattr(env, "unwrapped", env)
+    if not hasattr(base, "feature_names"):
+        raise ValueError(
+            f"a scripted policy reads the env's feature table; {type(base).__name__} has none; allowed: an env of "
+            f"the suite with obs_mode 'features' or 'dict'"
+        )
+    return base
+
+
+class FanSweep:
+    """The ``fan_sweep`` law (module docstring) behind ``predict(obs, state, episode_start, deterministic)``."""
+
+    name = "fan_sweep"
+
+    def __init__(self, env: gym.Env[Any, Any], amp_deg: float = 14.0, rate: float = 0.5, depth_gain: float = 0.3):
+        base = _unwrapped(env)
+        mode = str(getattr(getattr(base, "action_mode", ""), "value", getattr(base, "action_mode", "")))
+        if mode != "residual":
+            raise ValueError(f"fan_sweep acts on top of the paper's force law; action_mode={mode!r}; allowed: "
+                             "'residual'")
+        max_tilt_deg = float(np.rad2deg(base.max_tilt))
+        if not 0.0 < amp_deg <= max_tilt_deg:
+            raise ValueError(f"amp_deg={amp_deg!r}; allowed: 0 < amp_deg <= max_tilt_deg ({max_tilt_deg:g})")
+        if not 0.0 < rate <= 1.0:
+            raise ValueError(f"rate={rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
+        if not (np.isfinite(depth_gain) and depth_gain >= 0.0):
+            raise ValueError(f"depth_gain={depth_gain!r}; allowed: a finite gain >= 0")
+        names = list(base.feature_names)
+        for needed in ("tilt_out", "tilt_rate_1", "force_error"):
+            if needed not in names:
+                raise ValueError(f"fan_sweep needs the feature {needed!r}; {type(base).__name__} has {names}")
+        self._i_tilt, self._i_rate, self._i_err = (names.index(n) for n in ("tilt_out", "tilt_rate_1", "force_error"))
+        self._n = len(names)
+        self.limit = amp_deg / max_tilt_deg  # in the feature's units (tilt / max_tilt)
+        self.rate, self.depth_gain = float(rate), float(depth_gain)
+        self.action_space = env.action_space
+        self.observation_space = env.observation_space
+
+    def actions(self, features: NDArray[np.float64]) -> NDArray[np.float32]:
+        """The actions for a ``(n, n_features)`` batch of feature vectors."""
+        f = np.asarray(features, dtype=np.float64)
+        if f.ndim != 2 or f.shape[1] != self._n:
+            raise ValueError(f"features of shape {f.shape}; allowed: (n, {self._n})")
+        tilt, last, err = f[:, self._i_tilt], f[:, self._i_rate], f[:, self._i_err]
+        up = np.where(last < 0.0, -1.0, 1.0)
+        up = np.where(tilt >= self.limit, -1.0, np.where(tilt <= -self.limit, 1.0, up))
+        act = np.zeros((f.shape[0], 3))
+        act[:, 1] = up * self.rate
+        act[:, 2] = np.clip(-self.depth_gain * err, -1.0, 1.0)
+        return act.astype(np.float32)
+
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[NDArray[np.float32], Any]:
+        x = observation["features"] if isinstance(observation, Mapping) else observation
+        x = np.asarray(x, dtype=np.float64)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("fan_sweep got a non-finite observation; allowed: finite features")
+        batched = x.ndim == 2
+        out = self.actions(x if batched else x[None])
+        return (out if batched else out[0]), state
+
+
+SCRIPTED: Mapping[str, Mapping[str, Callable[..., Any]]] = {"RusForensic-v0": {"fan_sweep": FanSweep}}
+"""Scripted policies by env id, then name."""
+
+
+def scripted_names(env_id: str) -> list[str]:
+    """The scripted policies of ``env_id`` (its bare id: a ``module:`` prefix is ignored)."""
+    return sorted(SCRIPTED.get(env_id.rpartition(":")[2], {}))
+
+
+def make_scripted(name: str, env: gym.Env[Any, Any], env_id: str | None = None) -> Any:
+    """The scripted policy ``name`` for ``env`` (``env_id``: default the env's spec id)."""
+    if env_id is None:
+        spec = getattr(getattr(env, "unwrapped", env), "spec", None) or getattr(env, "spec", None)
+        env_id = getattr(spec, "id", "") or ""
+    table = SCRIPTED.get(env_id.rpartition(":")[2], {})
+    if name not in table:
+        raise UnknownNameError(f"scripted policy of {env_id or type(env).__name__}", name, sorted(table))
+    return table[name](env)
