@@ -31,7 +31,7 @@ from rus_gym.errors import CorruptFileError, UnknownNameError
 
 from .normalize import normalized_predict
 
-__all__ = ["ZOO_DIR", "ZooEntry", "available", "detect_algo", "entry", "load", "load_file"]
+__all__ = ["ZOO_DIR", "ZooEntry", "available", "detect_algo", "entry", "load", "load_file", "stats_file_for"]
 
 ZOO_DIR: Final[Path] = Path(__file__).resolve().parent / "zoo"
 _ALGOS: Final[dict[str, type[BaseAlgorithm]]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
@@ -211,7 +211,8 @@ def load_file(
             ``predict`` then takes the dict and reads that entry (``model.observation_key``); it is not
             attached then.
 
-    When a ``vecnormalize.pkl`` lies beside ``path`` (the run normalised observations), the returned
+    When the run's statistics lie beside ``path`` (:func:`stats_file_for`: ``vecnormalize.pkl``, or
+    ``best_vecnormalize.pkl`` beside ``best_model.zip`` and so on: the run normalised observations), the returned
     model's ``predict`` takes *raw* observations and normalises them itself with those statistics
     (kept in ``model.obs_normalizer``), so ``model.predict(env_obs)`` and
     ``evaluate_policy(model, env)`` are right without a VecNormalize wrapper. (Continuing training on
@@ -253,12 +254,26 @@ def load_file(
                                   device="cpu")
     elif env is not None and model.action_space != env.action_space:
         check_spaces(model, env, f"model {path.name}")  # raises, naming the action spaces
-    vecnorm_file = path.parent / "vecnormalize.pkl"
-    if vecnorm_file.is_file():
+    vecnorm_file = stats_file_for(path)
+    if vecnorm_file is not None:
         _normalize_inputs(model, _read_normalizer(vecnorm_file))
     if key is not None:
         _select_key(model, key)
     return model
+
+
+def stats_file_for(model_file: str | Path) -> Path | None:
+    """The VecNormalize statistics saved beside ``model_file``, or ``None``: ``<prefix>_vecnormalize.pkl`` for
+    ``<prefix>_model.zip`` (``best``/``final``/``bc`` of a training run), ``rl_model_vecnormalize_<N>_steps.pkl``
+    for ``rl_model_<N>_steps.zip`` (a checkpoint), else ``vecnormalize.pkl`` (a zoo entry)."""
+    p = Path(model_file)
+    stem = p.name.removesuffix(".zip")
+    candidates = [p.parent / "vecnormalize.pkl"]
+    if stem.endswith("_model"):
+        candidates.insert(0, p.parent / f"{stem.removesuffix('_model')}_vecnormalize.pkl")
+    if stem.startswith("rl_model_") and stem.endswith("_steps"):
+        candidates.insert(0, p.parent / f"rl_model_vecnormalize_{stem.removeprefix('rl_model_')}.pkl")
+    return next((c for c in candidates if c.is_file()), None)
 
 
 def load(name: str, env: gym.Env | VecEnv | None = None, zoo_dir: str | Path = ZOO_DIR) -> BaseAlgorithm:

@@ -23,21 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from policies.zoo import stats_file_for
 from rus_gym.errors import CorruptFileError, UnknownNameError
 
 __all__ = ["new_feature_indices", "stats_file_for", "warm_start"]
-
-
-def stats_file_for(model_file: str | Path) -> Path | None:
-    """The VecNormalize statistics saved beside ``model_file`` (module docstring), or ``None``."""
-    p = Path(model_file)
-    stem = p.name.removesuffix(".zip")
-    candidates = [p.parent / "vecnormalize.pkl"]
-    if stem.endswith("_model"):
-        candidates.insert(0, p.parent / f"{stem.removesuffix('_model')}_vecnormalize.pkl")
-    if stem.startswith("rl_model_") and stem.endswith("_steps"):
-        candidates.insert(0, p.parent / f"rl_model_vecnormalize_{stem.removeprefix('rl_model_')}.pkl")
-    return next((c for c in candidates if c.is_file()), None)
 
 
 def new_feature_indices(names: Sequence[str | int], feature_names: Sequence[str] | None, n_obs: int) -> list[int]:

@@ -100,6 +100,23 @@ def test_export_writes_a_loadable_entry(run_dir: Path, tmp_path: Path) -> None:
     assert not np.allclose(best.predict(obs, deterministic=True)[0], expected)  # normalisation matters here
 
 
+def test_a_runs_model_file_loads_with_the_statistics_saved_beside_it(run_dir: Path) -> None:
+    """``eval.compare --policies DIR/best_model.zip`` (policies.zoo.load_file) normalises with
+    ``best_vecnormalize.pkl``, ``final_model.zip`` with ``final_vecnormalize.pkl`` (it read only a zoo entry's
+    ``vecnormalize.pkl`` and fed a run's model raw observations)."""
+    obs = np.array([[0.1, 0.9, -0.3]], np.float32)
+    for prefix in ("best", "final"):
+        raw = PPO.load(run_dir / f"{prefix}_model.zip", device="cpu")
+        stats = VecNormalize.load(
+            str(run_dir / f"{prefix}_vecnormalize.pkl"), DummyVecEnv([lambda: gym.make("Pendulum-v1")])
+        )
+        loaded = zoo.load_file(run_dir / f"{prefix}_model.zip", "Pendulum-v1", env=gym.make("Pendulum-v1"))
+        expected = raw.predict(stats.normalize_obs(obs), deterministic=True)[0]
+        assert np.allclose(loaded.predict(obs, deterministic=True)[0], expected)
+        assert not np.allclose(raw.predict(obs, deterministic=True)[0], expected)
+    assert zoo.stats_file_for(run_dir / "nothing_model.zip") is None
+
+
 def test_export_final_model_and_cli(
     run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
