@@ -45,7 +45,9 @@ with its error), and the command exits with status 3 after writing the report.
 
 Policy specs (:mod:`policies.registry`): a baseline the env declares (RusCardiac-v0: ``isc_admittance``,
 ``admittance``, ``none``, ``random`` → ``policies.baselines.make_baseline(name, env, seed)``), ``zoo:ALGO``
-(→ ``policies.load(f"{env_id}/{algo}")``), a path to an SB3 ``.zip`` (→ ``policies.zoo.load_file``), or a name
+(→ ``policies.load(f"{env_id}/{algo}")``), ``scripted:NAME`` (a hand-written law beyond the papers',
+:mod:`policies.scripted`; RusForensic-v0: ``fan_sweep``), a path to an SB3 ``.zip`` (→ ``policies.zoo.load_file``;
+a run's ``best_model.zip`` uses the ``best_vecnormalize.pkl`` beside it), or a name
 registered with :func:`register_policy` (e.g. by a module given to ``--gym-packages``). Results and statistics
 live in :mod:`eval.results`, units and metric directions there come from the env's declared signals.
 
@@ -451,7 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policies",
         required=True,
-        help="comma-separated specs: isc_admittance, admittance, none, random, zoo:ALGO, path/to/model.zip",
+        help="comma-separated specs: the env's baselines (e.g. isc_admittance, moruss, random), zoo:ALGO, "
+        "scripted:NAME (e.g. scripted:fan_sweep), path/to/model.zip",
     )
     p.add_argument(
         "--subjects", default="test",

@@ -98,12 +98,13 @@ def plot_curve(run_dir: str | Path, out_png: str | Path, title: str = "") -> Pat
 
 
 def _model_file(run_dir: Path, which: str) -> Path:
-    check_choice("model", which, ("best", "final", "latest"))
+    check_choice("model", which, ("best", "final", "latest", "bc"))
     if which == "latest":
         return latest_checkpoint(run_dir / "checkpoints").model
     path = run_dir / f"{which}_model.zip"
     if not path.is_file():
-        raise FileNotFoundError(f"model={which!r}: {path} does not exist; allowed: best, final, latest")
+        raise FileNotFoundError(f"model={which!r}: {path} does not exist; allowed: best, final, latest, bc (with "
+                                "--bc-expert)")
     return path
 
 
@@ -145,7 +146,19 @@ def _meta(run_dir: Path, doc: dict[str, Any], model_file: Path, which: str) -> d
         "versions": doc.get("versions"),
         "host": doc.get("host"),
         "warm_start": _warm_start_record(run_dir),
+        "behaviour_cloning": _bc_record(run_dir),
     }
+
+
+def _bc_record(run_dir: Path) -> dict[str, Any] | None:
+    """What ``DIR/bc.json`` says (:mod:`training.bc`: the expert, its steps, the held-out action error, the wall
+    time, which ``training_time_s`` includes), without the per-epoch losses."""
+    path = run_dir / "bc.json"
+    if not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    record.pop("train_loss", None)
+    return record
 
 
 def _warm_start_record(run_dir: Path) -> dict[str, Any] | None:
@@ -215,7 +228,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m training.export", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir")
     p.add_argument("--name", required=True, help="zoo entry name, e.g. RusCardiac-v0/ppo")
-    p.add_argument("--model", default="best", choices=("best", "final", "latest"))
+    p.add_argument("--model", default="best", choices=("best", "final", "latest", "bc"),
+                   help="best (val), final, latest (checkpoint) or bc (the cloned policy of --bc-expert)")
     p.add_argument("--zoo", default=str(ZOO_DIR), help="zoo directory (default policies/zoo)")
     args = p.parse_args(argv)
     try:

@@ -103,6 +103,14 @@ def test_train_clones_then_trains_and_records_it(pd_expert, tmp_path):
     status = json.loads((out / "status.json").read_text())
     assert status["num_timesteps"] == 128 and status["train_time_s"] >= record["wall_s"]
 
+    # export carries the cloning record (and can ship the cloned policy itself)
+    from training.export import export_run
+
+    meta = json.loads((export_run(out, "Pendulum-v1/ppo/bc", zoo_dir=tmp_path / "zoo", which="bc") / "meta.json")
+                      .read_text())
+    assert meta["model"] == "bc" and meta["behaviour_cloning"]["expert"] == pd_expert
+    assert meta["behaviour_cloning"]["steps"] == 2000 and "train_loss" not in meta["behaviour_cloning"]
+
     # the cloned model acts as the expert (through its normaliser, as eval.compare loads it)
     from policies.registry import resolve_policy
 
@@ -114,7 +122,7 @@ def test_train_clones_then_trains_and_records_it(pd_expert, tmp_path):
         a = cloned.predict(obs, deterministic=True)[0]
         err.append(float(a[0] - PendulumPD(env).predict(obs)[0][0]))
         obs, *_ = env.step(a)
-    assert np.sqrt(np.mean(np.square(err))) < 0.3
+    assert np.sqrt(np.mean(np.square(err))) < 0.1  # 0.03 here; torque range ±2
 
 
 def test_bad_cloning_arguments_say_what_is_wrong(tmp_path):
