@@ -76,6 +76,9 @@ def unregister_policy(name: str) -> None:
 
 
 def is_path_spec(spec: str) -> bool:
+    """A model file's path (not ``zoo:ALGO/VARIANT`` or ``scripted:NAME``, which may hold a '/')."""
+    if spec.startswith(("zoo:", "scripted:")):
+        return False
     return spec.endswith(".zip") or "/" in spec or "\\" in spec
 
 

@@ -335,6 +335,9 @@ def test_register_policy_rejects_reserved_names():
 def test_parse_policies_and_labels():
     assert parse_policies("a, b,,c") == ["a", "b", "c"]
     assert policy_label("runs/x/best.zip") == "best" and policy_label("zoo:ppo") == "zoo:ppo"
+    # a zoo variant or a scripted law keeps its spec as its name (a '/' in it is no path: it was labelled "bc")
+    assert policy_label("zoo:ppo/bc") == "zoo:ppo/bc" and policy_label("scripted:fan_sweep") == "scripted:fan_sweep"
+    assert parse_policies("zoo:ppo/bc,runs/bc.zip") == ["zoo:ppo/bc", "runs/bc.zip"]
     with pytest.raises(ValueError, match="names best twice"):
         parse_policies("a/best.zip,b/best.zip")
     with pytest.raises(ValueError, match="is empty"):
