@@ -100,9 +100,14 @@ SCRIPTED: Mapping[str, Mapping[str, Callable[..., Any]]] = {"RusForensic-v0": {"
 """Scripted policies by env id, then name."""
 
 
+def _table(env_id: str) -> Mapping[str, Callable[..., Any]]:
+    """The scripted policies of ``env_id``, by its bare id (a ``module:`` prefix is ignored)."""
+    return SCRIPTED.get(env_id.rpartition(":")[2], {})
+
+
 def scripted_names(env_id: str) -> list[str]:
     """The scripted policies of ``env_id`` (its bare id: a ``module:`` prefix is ignored)."""
-    return sorted(SCRIPTED.get(env_id.rpartition(":")[2], {}))
+    return sorted(_table(env_id))
 
 
 def make_scripted(name: str, env: gym.Env[Any, Any], env_id: str | None = None) -> Any:
@@ -110,7 +115,7 @@ def make_scripted(name: str, env: gym.Env[Any, Any], env_id: str | None = None) 
     if env_id is None:
         spec = getattr(getattr(env, "unwrapped", env), "spec", None) or getattr(env, "spec", None)
         env_id = getattr(spec, "id", "") or ""
-    table = SCRIPTED.get(env_id.rpartition(":")[2], {})
+    table = _table(env_id)
     if name not in table:
         raise UnknownNameError(f"scripted policy of {env_id or type(env).__name__}", name, sorted(table))
     return table[name](env)

@@ -4,7 +4,8 @@ A new run first drives its own training envs with the expert ``SPEC`` (any polic
 :mod:`policies.registry`: a scripted law such as ``scripted:fan_sweep``, a baseline, ``zoo:ALGO`` or a model
 ``.zip``) for ``N`` env steps, through the run's ``VecNormalize``, so the normaliser's statistics are those the
 RL phase continues from. It then fits the fresh policy to the expert by regression of its deterministic action
-on the expert's (mean squared error; the last tenth of the steps held out), and, for PPO, fits the value head to
+on the expert's (mean squared error; a random tenth of the steps held out, neighbours of training steps, so
+the held-out error is a fit check rather than a generalisation estimate), and, for PPO, fits the value head to
 the discounted normalised returns of the expert's episodes, so that the first policy-gradient updates do not
 start from a random critic (Rajeswaran et al. 2018, "DAPG": BC initialisation, then policy gradient). The
 exploration noise stays the hyperparameters' ``log_std_init``.
