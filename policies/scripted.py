@@ -16,6 +16,15 @@ on subjects 6–9 and 11–14, ±14° at 0.5 of the rate limit with this gain co
 than ``moruss`` at a lower force RMSE on every subject. The same fan without the depth term costs about 0.02 N
 over the law, at 1° per step about 0.19 N; ±15° (the tilt limit) lost coverage on subject 11, and a gain of 0.5
 (2 mm/N) made the force loop ring (0.8–1.0 N RMSE).
+
+The force guard: above ``guard_n`` (5 N, twice the target) the sweep tilts back toward upright at ``guard_rate``
+of the rate limit (1.0) until the force falls, then goes on through upright. Without it the face chatters when it
+rolls onto its edge on some bodies (0 → 6 → 0 → 12 → 16 N at 4–8° of tilt) and the scan ends in the 15 N abort:
+on train subjects 0–30 (liver, seed 0, one episode each) the unguarded sweep aborted on subject 27, the guarded
+one on none but 28, where the paper's law itself aborts after 12 steps. The guard changed the coverage by less than
+a point on 28 of the 31 subjects; on 23 it cost 3 points at 0.2 N less force RMSE, on 26 it gained 3 points at
+0.15 N less, on 27 it gained 2.8 points at half the force RMSE (0.66 against 1.32 N). A threshold of 4 N or a rate
+of 0.5 did no better.
 """
 
 from __future__ import annotations
@@ -47,7 +56,15 @@ class FanSweep:
 
     name = "fan_sweep"
 
-    def __init__(self, env: gym.Env[Any, Any], amp_deg: float = 14.0, rate: float = 0.5, depth_gain: float = 0.3):
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        amp_deg: float = 14.0,
+        rate: float = 0.5,
+        depth_gain: float = 0.3,
+        guard_n: float | None = 5.0,
+        guard_rate: float = 1.0,
+    ):
         base = _unwrapped(env)
         mode = str(getattr(getattr(base, "action_mode", ""), "value", getattr(base, "action_mode", "")))
         if mode != "residual":
@@ -60,6 +77,12 @@ class FanSweep:
             raise ValueError(f"rate={rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
         if not (np.isfinite(depth_gain) and depth_gain >= 0.0):
             raise ValueError(f"depth_gain={depth_gain!r}; allowed: a finite gain >= 0")
+        f_target = float(base.f_target)
+        if guard_n is not None and not (np.isfinite(guard_n) and guard_n > f_target):
+            raise ValueError(f"guard_n={guard_n!r}; allowed: None (no guard) or a force in N above f_target "
+                             f"({f_target:g} N)")
+        if not 0.0 < guard_rate <= 1.0:
+            raise ValueError(f"guard_rate={guard_rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
         names = list(base.feature_names)
         for needed in ("tilt_out", "tilt_rate_1", "force_error"):
             if needed not in names:
@@ -68,6 +91,9 @@ class FanSweep:
         self._n = len(names)
         self.limit = amp_deg / max_tilt_deg  # in the feature's units (tilt / max_tilt)
         self.rate, self.depth_gain = float(rate), float(depth_gain)
+        # the guard's threshold in the feature's units, (f − f_target) / f_target; +inf: no guard
+        self.guard_err = np.inf if guard_n is None else (float(guard_n) - f_target) / f_target
+        self.guard_rate = float(guard_rate)
         self.action_space = env.action_space
         self.observation_space = env.observation_space
 
@@ -79,8 +105,12 @@ class FanSweep:
         tilt, last, err = f[:, self._i_tilt], f[:, self._i_rate], f[:, self._i_err]
         up = np.where(last < 0.0, -1.0, 1.0)
         up = np.where(tilt >= self.limit, -1.0, np.where(tilt <= -self.limit, 1.0, up))
+        # the force guard: above guard_n the face is rolling onto its edge (the chatter behind the 15 N abort);
+        # tilt back toward upright until the force falls, then the sweep goes on through upright (tilt_rate_1)
+        guard = err > self.guard_err
+        toward_upright = np.where(tilt > 0.0, -1.0, 1.0)
         act = np.zeros((f.shape[0], 3))
-        act[:, 1] = up * self.rate
+        act[:, 1] = np.where(guard, toward_upright * self.guard_rate, up * self.rate)
         act[:, 2] = np.clip(-self.depth_gain * err, -1.0, 1.0)
         return act.astype(np.float32)
 

@@ -246,6 +246,25 @@ def test_the_scripted_fan_sweep_fans_between_its_limits_and_covers_more_than_mor
     assert abs(np.median(f) - 2.5) < 0.5
 
 
+def test_the_fan_sweeps_force_guard_tilts_back_toward_upright_above_guard_n(moruss):
+    """Above ``guard_n`` the sweep turns toward upright at ``guard_rate`` whatever its direction; below it the
+    sweep goes on; ``guard_n=None`` never turns for the force."""
+    from policies.scripted import FanSweep
+
+    env = moruss[0]
+    names = list(env.feature_names)
+    policy = FanSweep(env, guard_n=5.0, guard_rate=1.0)
+    free = FanSweep(env, guard_n=None)
+    x = np.zeros((4, len(names)))
+    x[:, names.index("tilt_out")] = [0.5, 0.5, -0.5, -0.5]
+    x[:, names.index("tilt_rate_1")] = [0.3, 0.3, -0.3, -0.3]  # each sweeping away from upright
+    x[:, names.index("force_error")] = [0.9, 1.1, 0.9, 1.1]  # 4.75 N and 5.25 N at f_target 2.5 N
+    tilt = policy.actions(x)[:, 1]
+    np.testing.assert_allclose(tilt, [0.5, -1.0, -0.5, 1.0])
+    np.testing.assert_allclose(free.actions(x)[:, 1], [0.5, 0.5, -0.5, -0.5])
+    np.testing.assert_array_equal(policy.actions(x)[:, 2], free.actions(x)[:, 2])  # the depth term is unchanged
+
+
 def test_the_scripted_fan_sweep_needs_the_residual_mode_and_valid_parameters(moruss):
     from policies.scripted import FanSweep
 
@@ -256,6 +275,10 @@ def test_the_scripted_fan_sweep_needs_the_residual_mode_and_valid_parameters(mor
         FanSweep(env, rate=0.0)
     with pytest.raises(ValueError, match="features of shape"):
         FanSweep(env).actions(np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="guard_n=2"):
+        FanSweep(env, guard_n=2.0)  # at or below f_target the guard would always hold
+    with pytest.raises(ValueError, match=r"guard_rate=1\.5"):
+        FanSweep(env, guard_rate=1.5)
     env.action_mode = ActionMode.ABSOLUTE
     try:
         with pytest.raises(ValueError, match="action_mode='absolute'"):
