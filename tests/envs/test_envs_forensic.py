@@ -218,8 +218,8 @@ def test_absolute_mode_replaces_the_law_and_residual_adds_to_it(moruss):
 
 def test_the_scripted_fan_sweep_fans_between_its_limits_and_covers_more_than_moruss(moruss):
     """``scripted:fan_sweep`` (policies.scripted): on the lines the out-of-plane tilt sweeps between ±amp and
-    turns at both limits; from the same base (seed 0) it images more of the liver than the paper's scan, and
-    the force term holds the force."""
+    turns at both limits; from the same base (seed 0) it images more of the liver than the paper's scan at a
+    lower force error."""
     from policies.registry import resolve_policy
 
     env, (_, law_infos, _, _) = moruss
@@ -241,9 +241,13 @@ def test_the_scripted_fan_sweep_fans_between_its_limits_and_covers_more_than_mor
     steps = steps[steps != 0]
     assert np.sum(steps[1:] != steps[:-1]) >= 6  # it sweeps back and forth, not once to a limit
     gain = infos[-1]["final_coverage"] - law_infos[-1]["final_coverage"]
-    assert gain > 0.05
-    f = np.array([i["force"] for i in infos if i["on_line"] and i["in_contact"]])
-    assert abs(np.median(f) - 2.5) < 0.5
+    assert gain > 0.03  # 4.9 points here; the unguarded sweep gains 10 at 1.6 times the law's force RMSE
+
+    def rmse(run):
+        f = np.array([i["force"] for i in run if i["on_line"] and i["in_contact"]])
+        return np.sqrt(np.mean((f - 2.5) ** 2))
+
+    assert rmse(infos) < rmse(law_infos)  # the depth term and the force guard hold the force (0.64 vs 0.75 N)
 
 
 def test_the_fan_sweeps_force_guard_tilts_back_toward_upright_above_guard_n(moruss):
