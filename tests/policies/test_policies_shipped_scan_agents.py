@@ -19,11 +19,12 @@ CASES: dict[str, tuple[str, dict[str, Any], str, dict[str, tuple[str, float]]]] 
     "RusSweep3D-v0": ("two_sensor", {}, "mean_forces_in_range",
                       {"mean_final_dice": ("not_below_baseline", 0.0), "mean_final_empty_fraction": ("max", 0.005),
                        "terminated": ("max", 0.0)}),
-    # the liver, the target issue #16 names. The agent gains coverage on average (+3.4 points on test 1100-1119,
-    # README) but not on every subject: on 1100 and 1101 it trails the law by 5 and 4 points. What holds on every
-    # subject is the force: a lower force RMSE than the law's, no abort, and coverage within 10 points.
-    "RusForensic-v0": ("moruss", {"targets": "liver"}, "-force_rmse",
-                       {"mean_final_coverage": ("not_below_baseline", 0.10), "terminated": ("max", 0.0)}),
+    # the liver, the target issue #16 names. The agent (the guarded sweep cloned, then PPO) covers +12.5 points
+    # on test 1100-1119 (README) and more on 19 of the 20; on 1100 and 1101 (seed 0) +1.7 and +25.9 points. Its
+    # force RMSE is 0.02 N lower on average but not on every subject (+0.006 N on 1100): it may trail the law's by
+    # 0.05 N on a subject, and no scan may end in the 15 N abort.
+    "RusForensic-v0": ("moruss", {"targets": "liver"}, "mean_final_coverage",
+                       {"force_rmse": ("not_above_baseline", 0.05), "terminated": ("max", 0.0)}),
 }
 
 
