@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from eval.rollout import episode_metrics
 from policies.baselines import make_baseline
 from rus_gym.anatomy import subject_ids
 from rus_gym.envs.base import ActionMode
@@ -243,11 +244,10 @@ def test_the_scripted_fan_sweep_fans_between_its_limits_and_covers_more_than_mor
     gain = infos[-1]["final_coverage"] - law_infos[-1]["final_coverage"]
     assert gain > 0.03  # 4.9 points here; the unguarded sweep gains 10 at 1.6 times the law's force RMSE
 
-    def rmse(run):
-        f = np.array([i["force"] for i in run if i["on_line"] and i["in_contact"]])
-        return np.sqrt(np.mean((f - 2.5) ** 2))
+    def rmse(run):  # the force RMSE eval.compare reports (force_error: f − f_target on the lines, 0 on a lift)
+        return episode_metrics([0.0] * len(run), run, False, True)["force_rmse"]
 
-    assert rmse(infos) < rmse(law_infos)  # the depth term and the force guard hold the force (0.64 vs 0.75 N)
+    assert rmse(infos) < rmse(law_infos)  # 0.40 vs 0.48 N; without the guard 0.75 N
 
 
 def test_the_fan_sweeps_force_guard_tilts_back_toward_upright_above_guard_n(moruss):
