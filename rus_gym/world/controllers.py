@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rus_gym.errors import check_range
 from rus_gym.geometry import as_transform
+from rus_gym.world._chain import ik_chain
 from rus_gym.world.kinematics import RobotKinematics
 
 __all__ = [
@@ -132,6 +133,13 @@ def _ik_dls(
     """:func:`ik_dls` on validated inputs (``Tt`` a rigid 4×4, ``q`` a float64 copy it may overwrite)."""
     mask = np.ones(kin.nq, dtype=bool) if active is None else np.asarray(active, dtype=bool)
     lo, hi = kin.lower, kin.upper
+    ch = getattr(kin, "chain", None)
+    if ch is not None:  # the same iteration in one compiled call (rus_gym.world._chain)
+        qc, ok, ep, er, it = ik_chain(ch.types, ch.parents, ch.placements, ch.q_index, ch.frame_joint,
+                                      ch.frame_placement, ch.T_world_root, Tt, q, lo, hi, int(max_iter),
+                                      float(tol_position), float(tol_rotation), float(damping), float(max_step),
+                                      mask)
+        return IKResult(qc, bool(ok), float(ep), float(er), int(it))
     q = np.clip(q, lo, hi)
     e = np.zeros(6)
     it = 0

@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rus_gym.errors import check_choice
 from rus_gym.geometry import as_transform
+from rus_gym.world._chain import Chain
 from rus_gym.world.robots import ROBOTS, robot_urdf
 
 __all__ = ["RobotKinematics"]
@@ -47,6 +48,9 @@ class RobotKinematics:
         self.upper = np.array(self.model.upperPositionLimit, dtype=np.float64)
         self._R_root = self.T_world_root[:3, :3].copy()
         self._root_identity_rotation = bool(np.allclose(self._R_root, np.eye(3), atol=1e-15, rtol=0))
+        self.chain = Chain.from_model(self.model, self.probe_frame, self.T_world_root)
+        """The model as a compiled serial chain (:mod:`rus_gym.world._chain`) for the control loop's IK, or None
+        when a joint is not an axis-aligned 1-DoF joint."""
 
     def joint_names(self) -> list[str]:
         """Names of the actuated joints in q order."""
