@@ -228,7 +228,12 @@ def matrix_from_quat(q: ArrayLike) -> FloatArray:
 
 def quat_from_matrix(R: ArrayLike) -> FloatArray:
     """Quaternion ``(x, y, z, w)`` with ``w ≥ 0`` of a rotation (Shepperd's method, stable everywhere)."""
-    m = as_rotation(R)
+    return quat_from_rotation_unchecked(as_rotation(R))
+
+
+def quat_from_rotation_unchecked(m: FloatArray) -> FloatArray:
+    """:func:`quat_from_matrix` of a float64 3×3 already known to be a rotation (e.g. a validated plan's poses,
+    read every control period), without the orthonormality check."""
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     if tr > 0:
         s = 2.0 * np.sqrt(tr + 1.0)

@@ -103,7 +103,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from rus_gym.envs._coverage import mark_voxels
+from rus_gym.envs._coverage import mark_frame
 from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
 from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
@@ -484,7 +484,6 @@ class ForensicEnv(RusEnv):
             self._frames.append(fr.bmode.copy())
             self._poses.append(T_world_probe @ task.T_probe_image)
         self._column_coupling = reading.coupling.reshape(N_COLUMN_BINS, -1).mean(axis=1)
-        self._visible_fov = float(np.count_nonzero(fr.visible)) / task.fov_pixels
         self._new = self._mark_coverage(T_body_probe)
         self._n_filled += self._new
         # the estimated target centroid (registered atlas) in the probe frame
@@ -502,25 +501,19 @@ class ForensicEnv(RusEnv):
 
     def _mark_coverage(self, T_body_probe: NDArray[np.float64]) -> int:
         """Mark the true target's voxels this frame images — visible (coupled, above the noise floor, unshadowed),
-        and, for the paper's C_i, inside the field of view of the coupled scanlines; returns how many visible
-        ones are new."""
+        and, for the paper's C_i, inside the field of view of the coupled scanlines — in one compiled pass
+        (:func:`~rus_gym.envs._coverage.mark_frame`); sets the frame's quality and visible share, returns how
+        many visible voxels are new."""
         g = self._grid
         fr = self._frame
-        target = g.lut[fr.labels]
-        lines = self.task.fov_lines
-        coupled = np.append(self._reading.coupling > 0.0, False)  # index −1: outside the sector
-        self._n_fov += self._mark(target & coupled[lines], T_body_probe, self._filled_fov)
-        seen = fr.visible & target
-        self._quality = float(np.count_nonzero(seen)) / self.task.fov_pixels
-        return self._mark(seen, T_body_probe, self._filled)
-
-    def _mark(self, pixels: NDArray[np.bool_], T_body_probe: NDArray[np.float64], filled_grid: NDArray[np.bool_]
-              ) -> int:
-        """Mark the target voxels under ``pixels`` in ``filled_grid``; returns how many were new."""
-        g = self._grid
-        T = T_body_probe @ self.task.T_probe_image
-        return mark_voxels(pixels, T, self.task.pixel, np.asarray(g.origin, np.float64), VOXEL, g.target,
-                           filled_grid)
+        task = self.task
+        new, new_fov, seen, visible = mark_frame(
+            fr.labels, g.lut, fr.visible, task.fov_lines, self._reading.coupling, T_body_probe @ task.T_probe_image,
+            task.pixel, np.asarray(g.origin, np.float64), VOXEL, g.target, self._filled, self._filled_fov)
+        self._n_fov += new_fov
+        self._quality = seen / task.fov_pixels
+        self._visible_fov = visible / task.fov_pixels
+        return int(new)
 
     def _coverage_fraction(self) -> float:
         return float(self._n_filled / self._n_target)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from rus_gym.geometry import interpolate_transform, quat_from_matrix, rotx, roty
+from rus_gym.geometry import interpolate_transform, quat_from_rotation_unchecked, rotx, roty
 
 if TYPE_CHECKING:
     from rus_gym.world.scene import Scene
@@ -63,6 +63,22 @@ def path_length(path: FloatArray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(path[:, :3, 3], axis=0), axis=1)))
 
 
+def _checked_path(P: FloatArray, k: int) -> FloatArray:
+    """Path ``k`` as float64 N×4×4 rigid poses, or ValueError naming the path and the first bad pose."""
+    a = np.asarray(P, dtype=np.float64)
+    if a.ndim != 3 or a.shape[1:] != (4, 4) or len(a) < 1:
+        raise ValueError(f"paths[{k}] has shape {a.shape}; allowed: N×4×4 probe poses, N >= 1")
+    R = a[:, :3, :3]
+    err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+    bad = ~np.isfinite(a).all(axis=(1, 2)) | (err > 1e-6) | (np.linalg.det(R) < 0)
+    bad |= np.abs(a[:, 3] - (0.0, 0.0, 0.0, 1.0)).max(axis=1) > 1e-6
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"paths[{k}][{i}] is not a rigid transform (finite, orthonormal rotation with det +1, "
+                         f"last row 0 0 0 1): {a[i].tolist()}")
+    return a
+
+
 class PathFollower:
     """Advance along planned probe paths at ``speed`` (m/s) per control period ``dt``.
 
@@ -74,7 +90,7 @@ class PathFollower:
     def __init__(self, paths: Sequence[FloatArray], speed: float, dt: float):
         if not paths:
             raise ValueError("paths=[] is empty; allowed: at least one planned path")
-        self.paths = list(paths)
+        self.paths = [_checked_path(P, k) for k, P in enumerate(paths)]
         self.lengths = [path_length(P) for P in self.paths]
         self.speed = float(speed)
         self.dt = float(dt)
@@ -92,7 +108,7 @@ class PathFollower:
     def start_path(self, k: int) -> None:
         self.index = k
         self.path = self.paths[k]
-        self._quats: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._quats: dict[int, FloatArray] = {}
         steps = np.linalg.norm(np.diff(self.path[:, :3, 3], axis=0), axis=1)
         self.cum = np.concatenate([[0.0], np.cumsum(steps)])
         self.s = 0.0
@@ -120,10 +136,15 @@ class PathFollower:
         i = min(max(int(np.searchsorted(cum, s, side="right")) - 1, 0), len(cum) - 2)
         seg = cum[i + 1] - cum[i]
         u = 0.0 if seg <= 0 else (s - cum[i]) / seg
+        return interpolate_transform(P[i], P[i + 1], u, q0=self._quat(i), q1=self._quat(i + 1))
+
+    def _quat(self, i: int) -> FloatArray:
+        """Quaternion of pose ``i`` of the current path, computed once per path (consecutive steps and segments
+        share them; the plan's rotations were validated when it was made)."""
         q = self._quats.get(i)
-        if q is None:  # the segment's end quaternions, computed once per path (consecutive steps share them)
-            q = self._quats[i] = (quat_from_matrix(P[i][:3, :3]), quat_from_matrix(P[i + 1][:3, :3]))
-        return interpolate_transform(P[i], P[i + 1], u, q0=q[0], q1=q[1])
+        if q is None:
+            q = self._quats[i] = quat_from_rotation_unchecked(np.ascontiguousarray(self.path[i][:3, :3]))
+        return q
 
     def progress(self) -> float:
         """Fraction of the episode's path length (all its paths) scanned so far, in [0, 1]."""
@@ -239,7 +260,7 @@ class MultiRateLoop:
         q_to = scene.set_probe_target(T_world_probe).q
         n_chunks = len(chunks)
         for c, n in enumerate(chunks):
-            scene.set_joint_target(q_from + (c + 1) / n_chunks * (q_to - q_from))
+            scene.servo_between(q_from, q_to, (c + 1) / n_chunks)
             scene.step_control_period(n_substeps=n)
             if on_force is not None:
                 on_force(scene.contact_force_normal(), n * scene.model.opt.timestep)

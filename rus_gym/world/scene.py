@@ -129,6 +129,9 @@ class Scene:
         self._proxy_mocap = np.array(
             [m.body_mocapid[m.body(f"skin_proxy_{i}").id] for i in range(len(probe.segments))]
         )
+        ids = self._proxy_mocap
+        self._proxy_slice = (slice(int(ids[0]), int(ids[-1]) + 1)
+                             if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))) else None)
         self._seg_centres = np.array([[(a + b) / 2, 0.0, 0.0] for a, b in probe.segments])
         # skin samples under each flat segment (5 along the array × 2 across); the convex face uses its centre
         if np.isfinite(probe.radius):
@@ -153,6 +156,7 @@ class Scene:
         self._hfield = m.hfield("skin").id
         self._hfield_elev0 = float(m.hfield_size[self._hfield, 2])
         self._q_target = q_home.copy()
+        self._position_servos = robot.actuation == "position"
         self._T_target: FloatArray | None = None
         self._impedance = (
             CartesianImpedanceController(kin, q_null=q_home) if robot.actuation == "torque" else None
@@ -270,8 +274,13 @@ class Scene:
             self._proxy_pos,
             self._proxy_quat,
         )
-        d.mocap_pos[self._proxy_mocap] = self._proxy_pos
-        d.mocap_quat[self._proxy_mocap] = self._proxy_quat
+        sl = self._proxy_slice
+        if sl is None:
+            d.mocap_pos[self._proxy_mocap] = self._proxy_pos
+            d.mocap_quat[self._proxy_mocap] = self._proxy_quat
+        else:  # consecutive mocap ids (every built scene): two slice copies instead of fancy indexing
+            d.mocap_pos[sl] = self._proxy_pos
+            d.mocap_quat[sl] = self._proxy_quat
 
     # --- poses and control ---------------------------------------------------------------------------
     def T_world_probe(self) -> FloatArray:
@@ -330,6 +339,16 @@ class Scene:
         self._q_target = qa
         self._T_target = None
         if self.robot.actuation == "position":
+            self.data.ctrl[:] = qa
+
+    def servo_between(self, q_from: FloatArray, q_to: FloatArray, frac: float) -> None:
+        """Joint-space control inside a control period: the servos track ``q_from + frac · (q_to − q_from)``.
+        Both ends are joint targets this scene already accepted (within the limits, so is the blend for ``frac``
+        in [0, 1]): the control loop's interpolation without :meth:`set_joint_target`'s checks."""
+        qa = q_from + frac * (q_to - q_from)
+        self._q_target = qa
+        self._T_target = None
+        if self._position_servos:
             self.data.ctrl[:] = qa
 
     def step_control_period(self, n_substeps: int | None = None) -> None:

@@ -51,6 +51,22 @@ def test_path_follower_slerps_between_poses():
     assert path_length(P) == pytest.approx(0.01)
 
 
+def test_path_follower_refuses_a_path_that_is_not_rigid_poses_naming_the_path_and_pose():
+    good = np.stack([transform(np.eye(3), [0, 0, 0]), transform(roty(0.4), [0.01, 0, 0])])
+    sheared = good.copy()
+    sheared[1, 0, 1] = 0.3
+    flipped = good.copy()
+    flipped[1, :3, 0] *= -1  # det −1: a reflection
+    nan = good.copy()
+    nan[0, 2, 3] = np.nan
+    for bad, where in ((sheared, "paths\\[1\\]\\[1\\]"), (flipped, "paths\\[1\\]\\[1\\]"),
+                       (nan, "paths\\[1\\]\\[0\\]")):
+        with pytest.raises(ValueError, match=where + " is not a rigid transform"):
+            PathFollower([good, bad], 0.01, 1 / 30)
+    with pytest.raises(ValueError, match="paths\\[0\\] has shape \\(2, 3, 4\\)"):
+        PathFollower([good[:, :3]], 0.01, 1 / 30)
+
+
 def test_probe_command_limits_and_modes():
     c = ProbeCommand(max_tilt_step=0.1, max_tilt=0.25, max_depth=0.004)
     c.apply(np.array([1.0, -1.0, 0.5]), law_steer=0.05, law_dz=0.001, residual=True)
@@ -85,6 +101,9 @@ def test_multi_rate_loop_interpolates_the_joint_target_and_samples_force():
 
         def set_joint_target(self, q):
             self.targets.append(q.copy())
+
+        def servo_between(self, q_from, q_to, frac):
+            self.set_joint_target(q_from + frac * (q_to - q_from))
 
         def step_control_period(self, n_substeps):
             self.substeps.append(n_substeps)
@@ -121,6 +140,9 @@ def test_multi_rate_loop_seeds_the_ik_without_snapping_the_servos_back_to_the_se
         def set_joint_target(self, q):
             self.q_target = np.asarray(q, float).copy()
             self.targets.append(self.q_target)
+
+        def servo_between(self, q_from, q_to, frac):
+            self.set_joint_target(q_from + frac * (q_to - q_from))
 
         def step_control_period(self, n_substeps):
             pass

@@ -45,6 +45,7 @@ import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -174,8 +175,9 @@ class TargetPlan:
     assd: float
     """ASSD (m) between the estimated and the true structure (0 for the oracle)."""
 
-    @property
+    @cached_property
     def centroid(self) -> FloatArray:
+        """Mean of :attr:`estimate` (world), computed once: the env's bearing feature reads it every step."""
         return np.asarray(self.estimate.mean(axis=0))
 
 
