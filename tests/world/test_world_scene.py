@@ -206,3 +206,22 @@ def test_cross3_is_bit_identical_to_numpy_cross() -> None:
         for _ in range(500):
             a, b = rng.normal(size=3) * scale, rng.normal(size=3)
             np.testing.assert_array_equal(_cross3(a, b), np.cross(a, b))
+
+
+def test_servo_between_sets_the_blend_of_two_accepted_targets_as_the_joint_target() -> None:
+    """The control loop's interpolation (``servo_between``, unchecked) commands what ``set_joint_target`` of the
+    same blend commands; the skin proxies it moves each period sit at the consecutive mocap ids it writes by
+    slice."""
+    scene = build_scene(torso_heightmap(), robot="ur5", probe="linear")
+    q_from = scene.q_home.copy()
+    q_to = q_from + np.linspace(-0.2, 0.2, len(q_from))
+    scene.servo_between(q_from, q_to, 0.25)
+    np.testing.assert_array_equal(scene.q_target, q_from + 0.25 * (q_to - q_from))
+    np.testing.assert_array_equal(scene.data.ctrl[: len(q_from)], scene.q_target)
+    fast = scene.q_target
+    scene.set_joint_target(q_from + 0.25 * (q_to - q_from))
+    np.testing.assert_array_equal(scene.q_target, fast)
+    assert scene._proxy_slice is not None
+    scene.step_control_period()
+    ids = np.arange(scene._proxy_slice.start, scene._proxy_slice.stop)
+    np.testing.assert_array_equal(scene.data.mocap_pos[ids], scene._proxy_pos)
