@@ -48,7 +48,7 @@ from rus_gym.world.probes import ProbeShape, face_points
 from rus_gym.world.rendering import SceneRenderer
 from rus_gym.world.robots import RobotSpec
 from rus_gym.world.sensors import ProbeSensors
-from rus_gym.world.surface import SkinSurface
+from rus_gym.world.surface import SkinSurface, face_gaps
 from rus_gym.world.torque import TORQUE_SUBSTEPS, TorqueLoop
 
 __all__ = ["CAMERA_MOUNTS", "CONTROL_PERIOD", "N_SUBSTEPS", "TORQUE_SUBSTEPS", "Scene", "substeps_of"]
@@ -386,10 +386,11 @@ class Scene:
 
     def face_gap(self, n: int = 64) -> FloatArray:
         """(n,) height of each face point above the skin along the body vertical, m (< 0: indenting)."""
-        pw = self.probe_face_points(n)
-        Tb = self.T_body_world
-        pb = pw @ Tb[:3, :3].T + Tb[:3, 3]
-        return pb[:, 2] - self.skin_height(pb[:, 0], pb[:, 1])
+        out = np.empty(n)
+        b = self._probe_body
+        face_gaps(self.data.xpos[b], self.data.xmat[b], self.sensors.face_points_local(n), self.T_body_world,
+                  self._surface_args, self.skin_scale(), bool(self.respiration_amplitude), out)
+        return out
 
     def T_world_camera(self) -> FloatArray:
         """Pose of the mounted RGB-D camera (OpenCV axes: z forward, x right, y down) in the world."""

@@ -101,10 +101,15 @@ class ProbeSensors:
             f = f + rng.normal(0.0, 1.0, 2) * (EDGE_NOISE[0] + EDGE_NOISE[1] * np.abs(f))
         return np.clip(f, 0.0, EDGE_SENSOR_RANGE)
 
+    def face_points_local(self, n: int = 64) -> FloatArray:
+        """(n, 3) element centres on the probe face in the probe frame (computed once per ``n``; do not modify)."""
+        p = self._face_points.get(n)
+        if p is None:  # fixed in the probe frame
+            p = self._face_points[n] = face_points(self.probe, n)
+        return p
+
     def face_points(self, T_world_probe: FloatArray, n: int = 64) -> FloatArray:
         """(n, 3) world points along the array on the probe face (element centres, for coupling)."""
-        p = self._face_points.get(n)
-        if p is None:  # fixed in the probe frame: computed once per n
-            p = self._face_points[n] = face_points(self.probe, n)
+        p = self.face_points_local(n)
         T = T_world_probe
         return p @ T[:3, :3].T + T[:3, 3]

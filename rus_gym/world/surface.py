@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from rus_gym.anatomy.volume import HeightMap
 
-__all__ = ["SkinSurface", "SurfaceArgs", "skin_sample", "skin_samples", "surface_cell"]
+__all__ = ["SkinSurface", "SurfaceArgs", "face_gaps", "skin_sample", "skin_samples", "surface_cell"]
 
 FloatArray = NDArray[np.float64]
 
@@ -109,3 +109,31 @@ class SkinSurface:
         h, sx, sy = np.empty(bx.size), np.empty(bx.size), np.empty(bx.size)
         skin_samples(self.args, bx, by, h, sx, sy)
         return h.reshape(shape), sx.reshape(shape), sy.reshape(shape)
+
+
+@numba.njit(cache=True)
+def face_gaps(xpos: FloatArray, xmat: FloatArray, pts: FloatArray, T_bw: FloatArray, surf: SurfaceArgs,
+              scale: float, breathing: bool, out: FloatArray) -> None:
+    """Height above the skin along the body vertical (m, < 0 indenting) of the probe-frame points ``pts`` (n×3)
+    of a probe at MuJoCo pose ``(xpos, xmat)`` (world), with ``T_bw`` the body-from-world transform; the skin
+    with respiration ``scale`` when ``breathing`` (else its resting height). One pass for
+    :meth:`rus_gym.world.scene.Scene.face_gap`, the per-scanline coupling read every control period."""
+    z, gx, gy, x0, y0, dx, dy, zmin = surf
+    ny, nx = z.shape
+    for k in range(pts.shape[0]):
+        wx = xmat[0] * pts[k, 0] + xmat[1] * pts[k, 1] + xmat[2] * pts[k, 2] + xpos[0]
+        wy = xmat[3] * pts[k, 0] + xmat[4] * pts[k, 1] + xmat[5] * pts[k, 2] + xpos[1]
+        wz = xmat[6] * pts[k, 0] + xmat[7] * pts[k, 1] + xmat[8] * pts[k, 2] + xpos[2]
+        bx = T_bw[0, 0] * wx + T_bw[0, 1] * wy + T_bw[0, 2] * wz + T_bw[0, 3]
+        by = T_bw[1, 0] * wx + T_bw[1, 1] * wy + T_bw[1, 2] * wz + T_bw[1, 3]
+        bz = T_bw[2, 0] * wx + T_bw[2, 1] * wy + T_bw[2, 2] * wz + T_bw[2, 3]
+        fi = (bx - x0) / dx
+        fj = (by - y0) / dy
+        h = 0.0
+        if fi >= 0.0 and fi <= nx - 1 and fj >= 0.0 and fj <= ny - 1:
+            h, _, _ = surface_cell(z, gx, gy, fi, fj)
+            if breathing:
+                h = zmin + scale * (h - zmin)
+        elif breathing:
+            h = zmin + scale * (0.0 - zmin)
+        out[k] = bz - h

@@ -225,3 +225,20 @@ def test_servo_between_sets_the_blend_of_two_accepted_targets_as_the_joint_targe
     scene.step_control_period()
     ids = np.arange(scene._proxy_slice.start, scene._proxy_slice.stop)
     np.testing.assert_array_equal(scene.data.mocap_pos[ids], scene._proxy_pos)
+
+
+@pytest.mark.parametrize("amplitude", [0.0, 0.01])
+def test_face_gap_is_the_face_points_height_above_the_breathing_skin(amplitude: float) -> None:
+    """The compiled ``face_gap`` against its definition: the world face points in the body frame, minus the skin
+    height there (with respiration), on and off the heightmap."""
+    scene = build_scene(torso_heightmap(), robot="ur5", probe="convex", respiration_amplitude=amplitude)
+    rng = np.random.default_rng(3)
+    arm = scene.q_home.copy()
+    for k in range(6):
+        scene.set_joint_target(arm + rng.uniform(-0.4, 0.4, arm.shape))
+        for _ in range(k + 1):
+            scene.step_control_period()
+        pb = scene.probe_face_points(32) @ scene.T_body_world[:3, :3].T + scene.T_body_world[:3, 3]
+        want = pb[:, 2] - scene.skin_height(pb[:, 0], pb[:, 1])
+        np.testing.assert_allclose(scene.face_gap(32), want, rtol=0, atol=1e-12)
+    assert scene.skin_scale() != 1.0 or amplitude == 0.0  # breathing was on where asked
