@@ -238,6 +238,18 @@ def march(
         lo0, hi0 = t_in[0], t_out[0]
         na, nb, nc = vol_shape[0, 0] - 1, vol_shape[0, 1] - 1, vol_shape[0, 2] - 1
         off0, sb, sc = vol_off[0], vol_shape[0, 1], vol_shape[0, 2]
+        # and the next finer one's (a subject's 1 mm torso volume around the 0.5 mm organ volume: 44 % of a
+        # cardiac frame's samples; an empty range when there is no second volume)
+        if n_vol > 1:
+            fa1, fb1, fc1 = f0[1, 0], f0[1, 1], f0[1, 2]
+            ga1, gb1, gc1 = df[1, 0], df[1, 1], df[1, 2]
+            lo1, hi1 = t_in[1], t_out[1]
+            na1, nb1, nc1 = vol_shape[1, 0] - 1, vol_shape[1, 1] - 1, vol_shape[1, 2] - 1
+            off1, sb1, sc1 = vol_off[1], vol_shape[1, 1], vol_shape[1, 2]
+        else:
+            fa1 = fb1 = fc1 = ga1 = gb1 = gc1 = 0.0
+            lo1, hi1 = 1e30, -1e30
+            na1 = nb1 = nc1 = off1 = sb1 = sc1 = 0
         # The current label's tissue parameters (refreshed where the label changes).
         l_step = 1.0
         l_mu1 = 0.0
@@ -258,6 +270,12 @@ def march(
                 k = min(max(int(fc + gc * ro), 0), nc)
                 lab = vol_data[_vidx(off0, i, j, k, sb, sc)]
                 v = 0
+            elif ro >= lo1 and ro < hi1:
+                i = min(max(int(fa1 + ga1 * ro), 0), na1)
+                j = min(max(int(fb1 + gb1 * ro), 0), nb1)
+                k = min(max(int(fc1 + gc1 * ro), 0), nc1)
+                lab = vol_data[_vidx(off1, i, j, k, sb1, sc1)]
+                v = 1
             else:
                 lab, v, i, j, k = _lookup(ro, f0, df, t_in, t_out, vol_data, vol_off, vol_shape, n_vol)
             out_lab[l, s] = lab
