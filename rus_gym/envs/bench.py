@@ -24,24 +24,29 @@ def _subject() -> int:
     return subject_ids("test")[0]
 
 
-def _steps_per_s(env: gym.Env, n: int) -> float:
+def _steps_per_s(env: gym.Env, n: int) -> tuple[float, float]:
+    """``n`` random residual steps from a reset: (steps per wall second, steps per CPU second of the process)."""
     rng = np.random.default_rng(0)
     env.reset(seed=0)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n):
         _, _, term, trunc, _ = env.step(rng.uniform(-0.2, 0.2, 3))
         if term or trunc:
             env.reset()
-    return n / (time.perf_counter() - t0)
+    return n / (time.perf_counter() - t0), n / max(time.process_time() - c0, 1e-9)
 
 
 def _rate(env_id: str) -> Result:
-    """Env steps per second in one process, image observations, random residual actions (median of 5)."""
+    """Env steps per second in one process, image observations, random residual actions (median of 5).
+    ``cpu_steps_per_s``: the same steps per CPU second of the process — what one unshared core gives, the
+    figure to compare across runs on a shared host, where the wall rate moves with the neighbours."""
     env = gym.make(env_id, subjects=[_subject()], obs_mode="image")
     _steps_per_s(env, 50)  # warm-up: subject, plan, compiled kernels
-    rates = [_steps_per_s(env, 300) for _ in range(5)]
+    runs = [_steps_per_s(env, 300) for _ in range(5)]
     env.close()
-    return Result(float(np.median(rates)), extra={"min": float(np.min(rates)), "max": float(np.max(rates))})
+    rates = [w for w, _ in runs]
+    return Result(float(np.median(rates)), extra={"min": float(np.min(rates)), "max": float(np.max(rates)),
+                                                  "cpu_steps_per_s": float(np.median([c for _, c in runs]))})
 
 
 @register(f"env.{_CARDIAC}.steps_per_s", unit="1/s")
@@ -153,15 +158,5 @@ assert {_CARDIAC, _SWEEP, _FORENSIC, _MUSCLE} <= {s["id"] for s in rus_gym.ENVIR
 @register(f"env.{_MUSCLE}.steps_per_s", unit="1/s")
 def muscle_steps_per_s() -> Result:
     """RusMuscle-v0 steps per second (see :func:`_rate`: image observations, the default ``label_noise``
-    segmentation, the Panda's torque law at 1020 Hz); target ≥ 500 (issue #17). ``cpu_steps_per_s``: the same
-    steps per CPU second of the process (what one unshared core gives)."""
-    env = gym.make(_MUSCLE, subjects=[_subject()], obs_mode="image")
-    _steps_per_s(env, 50)
-    rates, cpu = [], []
-    for _ in range(5):
-        c0 = time.process_time()
-        rates.append(_steps_per_s(env, 300))
-        cpu.append(300 / (time.process_time() - c0))
-    env.close()
-    return Result(float(np.median(rates)), extra={"min": float(np.min(rates)), "max": float(np.max(rates)),
-                                                  "cpu_steps_per_s": float(np.median(cpu))})
+    segmentation, the Panda's torque law at 1020 Hz); target ≥ 500 (issue #17)."""
+    return _rate(_MUSCLE)
