@@ -66,7 +66,8 @@ def plot_curve(run_dir: str | Path, out_png: str | Path, title: str = "") -> Pat
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
     if monitors:
         n_envs = len(monitors)
-        for i, m in enumerate(monitors):
+        labelled = False
+        for m in monitors:
             returns, lengths = _read_monitor(m)
             if len(returns):
                 # Each env's episodes, on the shared time axis (every env advances one step per step).
@@ -77,8 +78,9 @@ def plot_curve(run_dir: str | Path, out_png: str | Path, title: str = "") -> Pat
                     ms=2,
                     alpha=0.4,
                     color="0.5",
-                    label="training episodes" if i == 0 else None,
+                    label=None if labelled else "training episodes",
                 )
+                labelled = True
     if eval_file.is_file():
         with np.load(eval_file) as data:
             t, results = data["timesteps"], data["results"]
@@ -88,7 +90,11 @@ def plot_curve(run_dir: str | Path, out_png: str | Path, title: str = "") -> Pat
     ax.set_xlabel("timesteps")
     ax.set_ylabel("episode return")
     ax.set_title(title)
-    ax.legend(loc="lower right", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="lower right", fontsize=8)
+    else:  # a run stopped before any episode ended or any evaluation ran
+        ax.text(0.5, 0.5, "no finished episode and no evaluation yet", transform=ax.transAxes, ha="center",
+                va="center", color="0.4")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     out_png = Path(out_png)

@@ -147,3 +147,19 @@ def test_export_errors(run_dir: Path, tmp_path: Path) -> None:
         export_run(tmp_path, "Pendulum-v1/ppo", zoo_dir=tmp_path)
     with pytest.raises(KeyError, match="did you mean 'best'"):
         export_run(run_dir, "Pendulum-v1/ppo", zoo_dir=tmp_path, which="bets")
+
+
+def test_the_curve_of_a_run_stopped_before_any_episode_ended_is_drawn_without_a_legend_warning(
+        tmp_path: Path) -> None:
+    """A monitor with its header and no finished episode (a run stopped early): the curve says so in the plot
+    instead of matplotlib warning about an empty legend."""
+    import warnings
+
+    from training.export import plot_curve
+
+    (tmp_path / "monitor").mkdir()
+    (tmp_path / "monitor" / "0.monitor.csv").write_text('#{"t_start": 0}\nr,l,t\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = plot_curve(tmp_path, tmp_path / "curve.png", title="empty")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
