@@ -11,6 +11,18 @@ from numpy.typing import NDArray
 __all__ = ["mark_frame", "mark_voxels"]
 
 
+@numba.njit(cache=True, inline="always")
+def _voxel_of(u: int, v: int, T: NDArray[np.float64], px: float, origin: NDArray[np.float64], voxel: float
+              ) -> tuple[int, int, int]:
+    """Grid voxel of pixel (row ``v``, column ``u``): ``floor((T · (px·u, px·v, 0, 1) − origin) / voxel + ½)``."""
+    cu = u * px
+    cv = v * px
+    i = int(np.floor(((T[0, 0] * cu + T[0, 1] * cv) + T[0, 3] - origin[0]) / voxel + 0.5))
+    j = int(np.floor(((T[1, 0] * cu + T[1, 1] * cv) + T[1, 3] - origin[1]) / voxel + 0.5))
+    k = int(np.floor(((T[2, 0] * cu + T[2, 1] * cv) + T[2, 3] - origin[2]) / voxel + 0.5))
+    return i, j, k
+
+
 @numba.njit(cache=True)
 def mark_voxels(pixels: NDArray[np.bool_], T: NDArray[np.float64], px: float, origin: NDArray[np.float64],
                 voxel: float, target: NDArray[np.bool_], filled: NDArray[np.bool_]) -> int:
@@ -25,11 +37,7 @@ def mark_voxels(pixels: NDArray[np.bool_], T: NDArray[np.float64], px: float, or
         for u in range(w):
             if not pixels[v, u]:
                 continue
-            cu = u * px
-            cv = v * px
-            i = int(np.floor(((T[0, 0] * cu + T[0, 1] * cv) + T[0, 3] - origin[0]) / voxel + 0.5))
-            j = int(np.floor(((T[1, 0] * cu + T[1, 1] * cv) + T[1, 3] - origin[1]) / voxel + 0.5))
-            k = int(np.floor(((T[2, 0] * cu + T[2, 1] * cv) + T[2, 3] - origin[2]) / voxel + 0.5))
+            i, j, k = _voxel_of(u, v, T, px, origin, voxel)
             if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz and target[i, j, k] and not filled[i, j, k]:
                 filled[i, j, k] = True
                 n_new += 1
@@ -64,11 +72,7 @@ def mark_frame(labels: NDArray[np.uint8], lut: NDArray[np.bool_], visible: NDArr
                 n_seen += 1
             elif not in_fov:
                 continue
-            cu = u * px
-            cv = v * px
-            i = int(np.floor(((T[0, 0] * cu + T[0, 1] * cv) + T[0, 3] - origin[0]) / voxel + 0.5))
-            j = int(np.floor(((T[1, 0] * cu + T[1, 1] * cv) + T[1, 3] - origin[1]) / voxel + 0.5))
-            k = int(np.floor(((T[2, 0] * cu + T[2, 1] * cv) + T[2, 3] - origin[2]) / voxel + 0.5))
+            i, j, k = _voxel_of(u, v, T, px, origin, voxel)
             if not (0 <= i < nx and 0 <= j < ny and 0 <= k < nz and target[i, j, k]):
                 continue
             if in_fov and not filled_fov[i, j, k]:

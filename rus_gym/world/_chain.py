@@ -172,6 +172,37 @@ def log3(R: FloatArray) -> FloatArray:  # pragma: no cover - jit
     return w
 
 
+@numba.njit(cache=True)
+def dls_step(J: FloatArray, e: FloatArray, damping: float, max_step: float) -> FloatArray:  # pragma: no cover
+    """One damped least-squares step ``Jᵀ (J Jᵀ + λ² I)⁻¹ e`` with singularity-adaptive λ, clamped to
+    ``max_step`` (see :func:`rus_gym.world.controllers.ik_dls`)."""
+    JJ = J @ J.T
+    det = np.linalg.det(JJ)
+    w = np.sqrt(det) if det > 0.0 else 0.0
+    lam2 = damping * damping
+    if w < 1e-3:
+        lam2 += (1.0 - w / 1e-3) * 0.05**2
+    for i in range(JJ.shape[0]):
+        JJ[i, i] += lam2
+    dq = J.T @ np.linalg.solve(JJ, e)
+    n = np.max(np.abs(dq)) if dq.size else 0.0
+    if n > max_step:
+        dq *= max_step / n
+    return dq
+
+
+@numba.njit(cache=True, fastmath=False)
+def _pose_error(T: FloatArray, Tt: FloatArray, Rt: FloatArray, e: FloatArray
+                ) -> tuple[float, float]:  # pragma: no cover - jit
+    """``e`` = (p_t − p, log(R_t Rᵀ)) as :func:`rus_gym.world.controllers.pose_error`; returns its translation
+    and rotation norms."""
+    for r in range(3):
+        e[r] = Tt[r, 3] - T[r, 3]
+    e[3:] = log3(Rt @ T[:3, :3].copy().T)
+    return (math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]),
+            math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]))
+
+
 @numba.njit(cache=True, fastmath=False)
 def ik_chain(types, parents, placements, q_index, frame_joint, frame_placement, T_world_root, Tt, q, lo, hi,
              max_iter, tol_position, tol_rotation, damping, max_step, mask):  # pragma: no cover - jit
@@ -189,11 +220,7 @@ def ik_chain(types, parents, placements, q_index, frame_joint, frame_placement, 
     it = 0
     for it in range(1, max_iter + 1):
         _fk_jacobian(types, parents, placements, q_index, frame_joint, frame_placement, T_world_root, q, oMi, T, J)
-        for r in range(3):
-            e[r] = Tt[r, 3] - T[r, 3]
-        e[3:] = log3(Rt @ T[:3, :3].copy().T)
-        ep = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-        er = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+        ep, er = _pose_error(T, Tt, Rt, e)
         if ep < tol_position and er < tol_rotation:
             return q, True, ep, er, it - 1
         n_free = 0
@@ -212,21 +239,7 @@ def ik_chain(types, parents, placements, q_index, frame_joint, frame_placement, 
             if free[j]:
                 Jf[:, k] = J[:, j]
                 k += 1
-        # the DLS step of rus_gym.world.controllers._dls_step
-        JJ = Jf @ Jf.T
-        det = np.linalg.det(JJ)
-        w = math.sqrt(det) if det > 0.0 else 0.0
-        lam2 = damping * damping
-        if w < 1e-3:
-            lam2 += (1.0 - w / 1e-3) * 0.05**2
-        for r in range(6):
-            JJ[r, r] += lam2
-        dq = Jf.T @ np.linalg.solve(JJ, e)
-        mx = 0.0
-        for k in range(n_free):
-            mx = max(mx, abs(dq[k]))
-        if mx > max_step:
-            dq *= max_step / mx
+        dq = dls_step(Jf, e, damping, max_step)
         k = 0
         for j in range(nq):
             if free[j]:
@@ -235,9 +248,5 @@ def ik_chain(types, parents, placements, q_index, frame_joint, frame_placement, 
             else:
                 q[j] = min(max(q[j], lo[j]), hi[j])
     _fk_jacobian(types, parents, placements, q_index, frame_joint, frame_placement, T_world_root, q, oMi, T, J)
-    for r in range(3):
-        e[r] = Tt[r, 3] - T[r, 3]
-    e[3:] = log3(Rt @ T[:3, :3].copy().T)
-    ep = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-    er = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+    ep, er = _pose_error(T, Tt, Rt, e)
     return q, (ep < tol_position and er < tol_rotation), ep, er, it

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from rus_gym.errors import check_range
 from rus_gym.geometry import as_transform
+from rus_gym.world._chain import dls_step as _dls_step
 from rus_gym.world._chain import ik_chain
 from rus_gym.world.kinematics import RobotKinematics
 
@@ -69,25 +69,6 @@ class IKResult:
     position_error: float  # m
     rotation_error: float  # rad
     iterations: int
-
-
-@numba.njit(cache=True)
-def _dls_step(J: FloatArray, e: FloatArray, damping: float, max_step: float) -> FloatArray:
-    """One damped least-squares step ``Jᵀ (J Jᵀ + λ² I)⁻¹ e`` with singularity-adaptive λ, clamped to
-    ``max_step`` (see :func:`ik_dls`)."""
-    JJ = J @ J.T
-    det = np.linalg.det(JJ)
-    w = np.sqrt(det) if det > 0.0 else 0.0
-    lam2 = damping * damping
-    if w < 1e-3:
-        lam2 += (1.0 - w / 1e-3) * 0.05**2
-    for i in range(JJ.shape[0]):
-        JJ[i, i] += lam2
-    dq = J.T @ np.linalg.solve(JJ, e)
-    n = np.max(np.abs(dq)) if dq.size else 0.0
-    if n > max_step:
-        dq *= max_step / n
-    return dq
 
 
 def ik_dls(
