@@ -19,9 +19,15 @@ observation, ``env.reset(seed=--moruss-seed + k)``, the baseline's own ``env_kwa
 **Table 2 / Table 3 (IV-A).** Per test subject (``--moruss-subjects``, default the first 3 of the ``test``
 split) and target (liver, right/left kidney, right/left femur; Table 3 has no left-femur row in the paper,
 ours is reported without a paper value in ``diagnostics``) one episode per base placement. ASSD and ESF are the
-last step's ``atlas_assd`` and ``esf`` (the plan's registered atlas against the subject's true structure), C_i
-its ``final_fov_coverage`` (the paper's C_i: target voxels inside the coupled field of view along the
-executed scan; the env's frames are < 1 mm apart, so this equals the interpolated-scan volume of the paper).
+last step's ``atlas_assd`` and ``esf`` (the plan's registered atlas against the subject's true structure). C_i
+is the paper's Table 3 measure, the **reachable target coverage** ``C_i(b)`` of the simulation analysis: the
+share of the subject's true target inside the union of the US windows of its skin (1 cm, the CSA's resolution)
+that the arm reaches from the pose the base was sent to (b* from the registered atlas's look-up table, or the
+fixed base; :meth:`~rus_gym.envs.forensic.ForensicEnv.reachable_coverage`, the CSA's coverage at one base on the
+subject instead of the atlas). The executed scan's coverage — target voxels inside the coupled field of view
+along the path, ``final_fov_coverage`` (the env's frames are < 1 mm apart, so this is the interpolated-scan
+volume of section IV) — is reported beside it in ``diagnostics[target]["scanned"]``; it is what a single
+boustrophedon path over the reachable ROI images, not what the windows could.
 The paper ran IV-A without the exploration step (the CT surface as the camera's cloud); ours runs the
 exploration (``registration="atlas"``). A subject whose pipeline fails (exploration, registration, planning) is
 recorded in ``diagnostics.failed`` with its error and left out of the means — the report does not fail.
@@ -124,6 +130,7 @@ def _episode(policy: str, subject: Any, target: str, seed: int, speed: float, re
                             scan_speed=speed, record_frames=record)
     try:
         obs, _ = env.reset(seed=seed, options={"target": target})
+        reach = float(env.unwrapped.reachable_coverage())  # type: ignore[attr-defined]
         law = make_baseline(policy, env)
         done, steps = False, 0
         info: dict[str, Any] = {}
@@ -135,7 +142,7 @@ def _episode(policy: str, subject: Any, target: str, seed: int, speed: float, re
     except BaseException:
         env.close()
         raise
-    out: dict[str, Any] = {"final_fov_coverage": float(info["final_fov_coverage"]),
+    out: dict[str, Any] = {"reachable_coverage": reach, "final_fov_coverage": float(info["final_fov_coverage"]),
                            "final_coverage": float(info["final_coverage"]), "esf": float(info["esf"]),
                            "atlas_assd": float(info["atlas_assd"]),
                            "reachable_path": float(info["reachable_path"]), "steps": steps, "terminated": bool(term)}
@@ -212,12 +219,16 @@ def table_2_rows(runs: dict[str, Any]) -> tuple[list[Row], dict[str, Any]]:
 
 
 def table_3_rows(runs: dict[str, Any]) -> tuple[list[Row], dict[str, Any]]:
-    """Table 3: mean C_i (%) per placement and target, and the paper's findings."""
+    """Table 3: mean C_i (%) per placement and target, and the paper's findings. C_i(b) is the paper's
+    *reachable* target coverage (its Table 3 caption; :meth:`rus_gym.envs.forensic.ForensicEnv.reachable_coverage`
+    at the pose the base was sent to); the executed scan's coverage (``final_fov_coverage``) is in
+    ``diagnostics[target]["scanned"]``."""
     rows: list[Row] = []
     diag: dict[str, dict[str, Any]] = {}
     for t, by in runs.items():
-        c = {p: _mean_sd([100.0 * r["final_fov_coverage"] for r in by[p]]) for p in POLICY}
+        c = {p: _mean_sd([100.0 * r["reachable_coverage"] for r in by[p]]) for p in POLICY}
         diag[t] = {p: list(v) for p, v in c.items()}
+        diag[t]["scanned"] = {p: list(_mean_sd([100.0 * r["final_fov_coverage"] for r in by[p]])) for p in POLICY}
         diag[t]["reachable_path"] = {p: _mean_sd([r["reachable_path"] for r in by[p]])[0] for p in POLICY}
         diag[t]["terminated"] = {p: sum(r["terminated"] for r in by[p]) for p in POLICY}
         n = len(by["csa"])
@@ -425,8 +436,10 @@ def run(out_dir: str | Path, args: argparse.Namespace) -> Path:
     notes = "\n\n".join([
         f"Tables 2-3: RusForensic-v0 on test subjects {ran} (failed: {failed or 'none'}), targets {targets}, "
         f"baselines moruss (b*), fixed_left, fixed_right; atlas registration after the camera's exploration; "
-        f"probe speed {speed * 1e3:.0f} mm/s; reset seeds from {seed}. C_i = the last step's final_fov_coverage. "
-        f"Episodes ended early by a force abort: {aborted} of {n_eps} (their C_i is what they reached).",
+        f"probe speed {speed * 1e3:.0f} mm/s; reset seeds from {seed}. Table 3's C_i = the paper's reachable "
+        "coverage C_i(b) on each subject at the pose the base was sent to (the US windows of its skin the arm "
+        "reaches; ForensicEnv.reachable_coverage); the executed scans' coverage (final_fov_coverage) is in "
+        f"diagnostics.table3.<target>.scanned. Scans ended early by a force abort: {aborted} of {n_eps}.",
         f"Fig. 4: `{FIG4}` (CSA floor map max_θ C_i on the mean atlas, b* marked).",
         f"Table 4: {repeats} liver scans of the phantom `moruss_body` from random room starts; segmentation = "
         "true liver voxels in each scan's field of view, placed by the believed base pose; consensus by majority "

@@ -101,7 +101,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from rus_gym.envs._coverage import mark_frame
 from rus_gym.envs.base import RANDOM_BASELINE, ActionMode, Baseline, Metric, ObsMode, RewardBook, RusEnv, Signal
@@ -151,6 +151,10 @@ FEATURES = FeatureTable([
 FEATURE_NAMES = FEATURES.names
 
 
+CSA_SKIN_STEP = 0.01
+"""Skin resolution (m) of the windows of :meth:`ForensicTask.reachable_coverage`: the paper's CSA's 1 cm."""
+
+
 @dataclass
 class CoverageGrid:
     """The true target's voxels (body frame) of one target on one subject."""
@@ -178,6 +182,9 @@ class ForensicTask:
     sims: dict[str, Any] = field(default_factory=dict)
     grids: dict[str, CoverageGrid] = field(default_factory=dict)
     scans: dict[tuple[str, str], Any] = field(default_factory=dict)
+    skin: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None = None
+    """For :meth:`reachable_coverage` (lazily): the subject's oracle skin at the CSA's 10 mm and its normals
+    (world; the windows), and at 4 mm (the body's surface for the through-tissue test)."""
 
     @property
     def subject(self) -> Any:
@@ -238,6 +245,24 @@ class ForensicTask:
                 inside &= (centres[:, 0] > 0) == (target == "femur_left")
             self.grids[target] = CoverageGrid(lo, shape, inside.reshape(shape), lut)  # type: ignore[arg-type]
         return self.grids[target]
+
+    def reachable_coverage(self, target: str, base_pose: NDArray[np.float64]) -> float:
+        """MORUSS's ``C_i(b)`` on this subject (:func:`rus_gym.pipeline.csa.reachable_coverage`): the share of the
+        true target's voxels inside the union of the US windows of the subject's skin (the oracle cloud, couch
+        excluded) that the arm reaches from world base pose ``base_pose`` (x, y, yaw)."""
+        from rus_gym.envs.plans.moruss import oracle_skin
+        from rus_gym.pipeline.csa import capability_map, reachable_coverage
+
+        if self.skin is None:
+            skin, normals = oracle_skin(self.scene, CSA_SKIN_STEP)
+            self.skin = (skin, normals, oracle_skin(self.scene)[0])
+        skin, normals, surface = self.skin
+        g = self.grid(target)
+        idx = np.argwhere(g.target)
+        T = self.scene.T_world_body
+        pts = (np.asarray(g.origin) + VOXEL * idx) @ T[:3, :3].T + T[:3, 3]
+        return reachable_coverage(capability_map(self.scene.robot.name), base_pose, skin, normals, pts,
+                                  surface=surface)
 
 
 def _probe() -> Any:
@@ -594,6 +619,16 @@ class ForensicEnv(RusEnv):
             raise RuntimeError("tracked_frames() needs ForensicEnv(record_frames=True)")
         px = self.task.pixel
         return TrackedFrames(np.stack(self._frames), np.stack(self._poses), (px, px))
+
+    def reachable_coverage(self, base_pose: ArrayLike | None = None) -> float:
+        """The paper's reachable target coverage ``C_i(b)`` of this episode's target on this subject (its Table 3):
+        the share of the true target inside the US windows the arm reaches from ``base_pose`` (world x, y, yaw;
+        default the pose the base was sent to, b* or the fixed base, without the navigation error). The scan's
+        own coverage is ``info["final_fov_coverage"]``."""
+        if self.task is None:
+            raise RuntimeError("reachable_coverage() called before reset()")
+        b = self._goal_pose if base_pose is None else np.asarray(base_pose, np.float64)
+        return self.task.reachable_coverage(self.target, b)
 
     def body_surface_points(self, step: int = 4) -> NDArray[np.float64]:
         """World points (N×3) of the subject's skin around the scan path (for reports' 3D path plots)."""

@@ -87,6 +87,7 @@ __all__ = [
     "csa_lut",
     "ik_agreement",
     "load_lut",
+    "reachable_coverage",
     "reachable_from_base",
     "save_lut",
     "skin_samples",
@@ -1077,3 +1078,54 @@ def reachable_from_base(
         raise ValueError(f"points and beams must be N×3 arrays of one shape, got {p.shape} and {a.shape}")
     p_arm, a_arm = _arm_frame(b[None], p, a, cmap.T_platform_arm, floor_z)
     return cmap.lookup(p_arm, a_arm)
+
+
+def reachable_coverage(
+    cmap: CapabilityMap,
+    base_pose: ArrayLike,
+    skin: ArrayLike,
+    normals: ArrayLike,
+    target: ArrayLike,
+    *,
+    window: UsWindow | None = None,
+    floor_z: float = 0.0,
+    max_target_points: int = 2000,
+    surface: ArrayLike | None = None,
+) -> float:
+    """MORUSS's reachable target coverage ``C_i(b)`` at one base pose, on any body: the fraction of the
+    ``target`` points inside the union of the US windows (:func:`window_membership`, through tissue) of the
+    ``skin`` points whose orthogonal probe pose the arm reaches from world floor pose ``base_pose`` (x, y, yaw;
+    :func:`reachable_from_base`). All points are world (z up, the floor at ``floor_z``); ``normals`` point out
+    of the body; ``surface`` is the body's skin cloud for the through-tissue test (default: ``skin``). This is
+    :func:`csa`'s coverage for one base — what the paper's Table 3 reports per subject for
+    the fixed bases and b* (the CSA itself runs on the atlas, this on the subject).
+
+    Raises:
+        ValueError: arrays of the wrong shape; DegenerateInputError: no target or skin points.
+    """
+    s = np.asarray(skin, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    t = np.asarray(target, dtype=np.float64)
+    for name, a in (("skin", s), ("normals", n), ("target", t)):
+        if a.ndim != 2 or a.shape[1] != 3 or not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} must be a finite N×3 array of world points, got shape {a.shape}")
+    if n.shape != s.shape:
+        raise ValueError(f"normals must have the shape of skin {s.shape}, got {n.shape}")
+    if len(t) == 0 or len(s) == 0:
+        raise DegenerateInputError(f"reachable_coverage needs target and skin points, got {len(t)} and {len(s)}")
+    check_range("max_target_points", max_target_points, 1, 10**7)
+    win = UsWindow.convex() if window is None else window
+    if len(t) > max_target_points:
+        t = t[np.linspace(0, len(t) - 1, max_target_points).round().astype(int)]
+    centre = t.mean(axis=0)
+    rad = float(np.linalg.norm(t - centre, axis=1).max())
+    near = np.linalg.norm(s - centre, axis=1) <= rad + win.radius + win.depth
+    if not near.any():
+        return 0.0
+    body = SkinHeight.of(s if surface is None else np.asarray(surface, dtype=np.float64))
+    V = window_membership(s[near], n[near], t, win, surface=body)
+    rows = V.any(axis=1)
+    if not rows.any():
+        return 0.0
+    reach, _ = reachable_from_base(cmap, base_pose, s[near][rows], -n[near][rows], floor_z=floor_z)
+    return float(V[rows][reach].any(axis=0).mean())

@@ -201,6 +201,23 @@ def test_fixed_left_and_right_change_the_base_pose_and_the_coverage(fixed, morus
     assert max(infL[-1]["final_coverage"], infR[-1]["final_coverage"]) < moruss[1][1][-1]["final_coverage"]
 
 
+def test_reachable_coverage_is_the_papers_c_i_at_the_goal_and_bounds_the_scan(fixed, moruss):
+    """``reachable_coverage()`` (the paper's Table 3 C_i(b): the true target inside the US windows the arm reaches
+    from the pose the base was sent to) is at least what the executed scan imaged, and is 1 at b* for the liver of
+    this subject. The contralateral base reaches less than b* (liver on the right, base on the left); it still
+    reaches far more than the paper's 11 % here, because this couch is as wide as the body (the fixed base stands
+    BASE_CLEARANCE from the body's outline)."""
+    env, (_, infos, _, _) = moruss
+    c = env.reachable_coverage()
+    assert c == pytest.approx(1.0, abs=0.02) and c >= infos[-1]["final_fov_coverage"]
+    assert env.reachable_coverage(env.goal_pose) == c
+    envL, (_, infL, _, _) = fixed["fixed_left"]
+    cL = envL.reachable_coverage()
+    assert infL[-1]["final_fov_coverage"] <= cL <= c
+    with pytest.raises(RuntimeError, match="before reset"):
+        ForensicEnv(subjects=[SUBJECT], targets=(TARGET,)).reachable_coverage()
+
+
 def test_absolute_mode_replaces_the_law_and_residual_adds_to_it(moruss):
     env = moruss[0]  # its task is built; switching the mode between episodes avoids building another
     depth = {}

@@ -46,7 +46,14 @@ def test_moruss_b_star_coverage_row_equals_a_direct_episode(report):
     # the first episode of the run: subject 1100, kidney_right, b* at seed 0 (then fixed_left 1, fixed_right 2)
     direct = _episode("moruss", [1100], "kidney_right", 0, doc["setup"]["scan_speed"])
     row = next(r for r in doc["rows"] if r["metric"].startswith("Table 3 kidney_right: C_i(b*) ("))
-    assert row["ours"] == pytest.approx(100.0 * direct["final_fov_coverage"], abs=1e-9)
+    # Table 3 is the paper's reachable coverage at the base's goal pose; the executed scan's is in diagnostics
+    assert row["ours"] == pytest.approx(100.0 * direct["reachable_coverage"], abs=1e-9)
+    scanned = doc["diagnostics"]["table3"]["kidney_right"]["scanned"]["csa"][0]
+    assert scanned == pytest.approx(100.0 * direct["final_fov_coverage"], abs=1e-9)
+    # what the windows reach bounds what one path images, and b* reaches more than the contralateral base
+    assert row["ours"] >= scanned
+    contra = next(r for r in doc["rows"] if r["metric"].startswith("Table 3 kidney_right: C_i(fixed-left)"))
+    assert contra["ours"] < row["ours"]
     esf = next(r for r in doc["rows"] if r["metric"].startswith("Table 2 kidney_right: ESF <= 1"))
     assert esf["ours"] == pytest.approx(direct["esf"]) and esf["holds"] == (direct["esf"] <= 1.0)
 

@@ -302,6 +302,29 @@ def test_csa_on_the_atlas(coarse_map, mean_atlas):
         C.csa(mean_atlas, "liver", cmap=coarse_map, gamma=1.5)
 
 
+def test_reachable_coverage_at_one_base_is_the_csas_coverage_there(coarse_map, mean_atlas):
+    """C_i(b) of one base on a body (the paper's Table 3 measure) against the CSA's map on the atlas: at b* and at
+    the paper's two fixed bases the one-base function gives the map's value (the atlas frame has the couch top at
+    z = 0, so the floor is a couch height below)."""
+    r = C.csa(mean_atlas, "kidney_left", cmap=coarse_map)
+    skin, normals = C.skin_samples(mean_atlas.surface, 0.01)
+    clo, chi = C._couch_box(mean_atlas.surface)
+    mid = 0.5 * (clo[1] + chi[1])
+    P = r.base_poses
+    picks = [r.b_star_index]
+    for x, th in ((clo[0] - 0.38, 0.0), (chi[0] + 0.38, np.pi)):
+        picks.append(int(np.argmin(np.hypot(P[:, 0] - x, P[:, 1] - mid)
+                                   + np.abs(np.angle(np.exp(1j * (P[:, 2] - th)))))))
+    got = [C.reachable_coverage(coarse_map, P[k], skin, normals, mean_atlas.organs["kidney_left"],
+                                surface=mean_atlas.surface, floor_z=-C.COUCH_HEIGHT) for k in picks]
+    np.testing.assert_allclose(got, r.coverage[picks], atol=2e-3)
+    assert got[0] > 0.9 and got[1] < 0.5 * got[0]  # b* covers it, the contralateral (right) base does not
+    with pytest.raises(ValueError, match="normals must have the shape"):
+        C.reachable_coverage(coarse_map, P[picks[0]], skin, normals[:5], mean_atlas.organs["kidney_left"])
+    with pytest.raises(DegenerateInputError, match="target and skin points"):
+        C.reachable_coverage(coarse_map, P[picks[0]], skin, normals, np.zeros((0, 3)))
+
+
 # --- LUT -------------------------------------------------------------------------------------------------
 
 
