@@ -74,12 +74,13 @@ indentation of 2.5 N.
 ## Episode End
 Termination: contact force above ``force_abort`` (15 N). Truncation: the end of the path (or the time limit).
 The last step's ``info`` carries ``final_coverage`` (the share of the true target's voxels imaged visibly,
-the reward's measure), ``final_fov_coverage`` (the paper's C_i: target voxels inside the field of view of the
-coupled scanlines, attenuation and shadows aside; the frames are < 1 mm apart, denser than half a coverage
-voxel, so the running count equals the interpolated-scan coverage of
+the reward's measure), ``final_fov_coverage`` (the scan's coverage of section IV: target voxels inside the field
+of view of the coupled scanlines, attenuation and shadows aside; the frames are < 1 mm apart, denser than half a
+coverage voxel, so the running count equals the interpolated-scan coverage of
 :func:`rus_gym.pipeline.forensic_metrics.imaged_volume`), ``esf`` (the ROI's encompassment of the true target),
 ``atlas_assd`` (m, estimated vs true structure) and ``reachable_path`` (the share of the planned lines the arm
-reaches from its base).
+reaches from its base). The paper's Table 3 measure, the *reachable* coverage C_i(b) — the true target inside the
+US windows the arm reaches from the base, whatever the path — is :meth:`ForensicEnv.reachable_coverage`.
 
 ## Arguments
 ``subjects``, ``targets`` (a name or names of :data:`~rus_gym.envs.plans.moruss.TARGETS`; default the
@@ -526,9 +527,9 @@ class ForensicEnv(RusEnv):
 
     def _mark_coverage(self, T_body_probe: NDArray[np.float64]) -> int:
         """Mark the true target's voxels this frame images — visible (coupled, above the noise floor, unshadowed),
-        and, for the paper's C_i, inside the field of view of the coupled scanlines — in one compiled pass
-        (:func:`~rus_gym.envs._coverage.mark_frame`); sets the frame's quality and visible share, returns how
-        many visible voxels are new."""
+        and, for the scan's C_i (``final_fov_coverage``), inside the field of view of the coupled scanlines — in
+        one compiled pass (:func:`~rus_gym.envs._coverage.mark_frame`); sets the frame's quality and visible
+        share, returns how many visible voxels are new."""
         g = self._grid
         fr = self._frame
         task = self.task
