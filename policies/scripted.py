@@ -25,6 +25,22 @@ one on none but 28, where the paper's law itself aborts after 12 steps. The guar
 a point on 28 of the 31 subjects; on 23 it cost 3 points at 0.2 N less force RMSE, on 26 it gained 3 points at
 0.15 N less, on 27 it gained 2.8 points at half the force RMSE (0.66 against 1.32 N). A threshold of 4 N or a rate
 of 0.5 did no better.
+
+``heart_steer`` (RusCardiac-v0, residual mode): a sonographer's aim at the heart through the window. Both tilts
+turn the beam toward the plan's heart prior (the ``heart_prior_bearing`` feature: the planned probe positions'
+centroid plus the training subjects' mean offset, :func:`rus_gym.envs.cardiac.heart_prior` — what the pipeline
+knows, not the subject's true heart), at most ``rate`` of the tilt-rate limit per step (a P law saturated at that
+rate: the bearing's angle in the image plane, ``atan2(b_x, b_z)``, is approached by a positive in-plane tilt, the
+out-of-plane one, ``atan2(b_y, b_z)``, by a negative out-of-plane tilt — the beam is the probe's +z, the tilts
+rotate it about +y and +x), while the paper's image steering keeps ``isc_keep`` of its increment (the rest of it is
+cancelled: at full strength the ISC's dithering on speckle costs force, and it pulls the sector toward bright
+tissue, away from the blood pools). The depth is the paper's admittance law, untouched.
+Chosen on train subjects only (``paths="one"``, seeds 0 and 1, ``/tmp`` scripts, figures in issue #14's note):
+on subjects 2–9, against the law's visible heart area 0.121, μ0 0.365, force RMSE 0.65 N, the steer at 0.125 of
+the limit (0.25° per step) with half the ISC saw 0.157 (+30 %), μ0 0.378 (+4 %), 0.61 N; with the ISC cancelled
+0.164 (+36 %) but μ0 only +0.6 %; with the full ISC kept 0.159 at 0.71 N; at 0.25 of the limit the same heart
+at more force error; the out-of-plane steer alone +23 % at 0.69 N. The opposite tilt signs lose 10–25 % of the
+heart against the law, as the prior's direction would make them.
 """
 
 from __future__ import annotations
@@ -38,7 +54,7 @@ from numpy.typing import NDArray
 
 from rus_gym.errors import UnknownNameError
 
-__all__ = ["SCRIPTED", "FanSweep", "make_scripted", "scripted_names"]
+__all__ = ["SCRIPTED", "FanSweep", "HeartSteer", "make_scripted", "scripted_names"]
 
 
 def _unwrapped(env: Any) -> Any:
@@ -66,10 +82,7 @@ class FanSweep:
         guard_rate: float = 1.0,
     ):
         base = _unwrapped(env)
-        mode = str(getattr(getattr(base, "action_mode", ""), "value", getattr(base, "action_mode", "")))
-        if mode != "residual":
-            raise ValueError(f"fan_sweep acts on top of the paper's force law; action_mode={mode!r}; allowed: "
-                             "'residual'")
+        _residual(base, self.name)
         max_tilt_deg = float(np.rad2deg(base.max_tilt))
         if not 0.0 < amp_deg <= max_tilt_deg:
             raise ValueError(f"amp_deg={amp_deg!r}; allowed: 0 < amp_deg <= max_tilt_deg ({max_tilt_deg:g})")
@@ -117,16 +130,74 @@ class FanSweep:
     def predict(
         self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> tuple[NDArray[np.float32], Any]:
-        x = observation["features"] if isinstance(observation, Mapping) else observation
-        x = np.asarray(x, dtype=np.float64)
-        if not np.all(np.isfinite(x)):
-            raise ValueError("fan_sweep got a non-finite observation; allowed: finite features")
-        batched = x.ndim == 2
-        out = self.actions(x if batched else x[None])
-        return (out if batched else out[0]), state
+        return _predict(self, observation, state)
 
 
-SCRIPTED: Mapping[str, Mapping[str, Callable[..., Any]]] = {"RusForensic-v0": {"fan_sweep": FanSweep}}
+def _residual(base: Any, name: str) -> None:
+    mode = str(getattr(getattr(base, "action_mode", ""), "value", getattr(base, "action_mode", "")))
+    if mode != "residual":
+        raise ValueError(f"{name} acts on top of the paper's law; action_mode={mode!r}; allowed: 'residual'")
+
+
+def _predict(policy: Any, observation: Any, state: Any) -> tuple[NDArray[np.float32], Any]:
+    """SB3's ``predict`` contract for a law of the features: single or batched, dict or plain observations."""
+    x = observation["features"] if isinstance(observation, Mapping) else observation
+    x = np.asarray(x, dtype=np.float64)
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{policy.name} got a non-finite observation; allowed: finite features")
+    batched = x.ndim == 2
+    out = policy.actions(x if batched else x[None])
+    return (out if batched else out[0]), state
+
+
+class HeartSteer:
+    """The ``heart_steer`` law (module docstring) behind ``predict(obs, state, episode_start, deterministic)``."""
+
+    name = "heart_steer"
+
+    def __init__(self, env: gym.Env[Any, Any], rate: float = 0.125, isc_keep: float = 0.5):
+        base = _unwrapped(env)
+        _residual(base, self.name)
+        if not 0.0 < rate <= 1.0:
+            raise ValueError(f"rate={rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
+        if not 0.0 <= isc_keep <= 1.0:
+            raise ValueError(f"isc_keep={isc_keep!r}; allowed: the share of the ISC's increment kept, in [0, 1]")
+        names = list(base.feature_names)
+        needed = ("law_steer", "heart_prior_bearing_0", "heart_prior_bearing_1", "heart_prior_bearing_2")
+        for n in needed:
+            if n not in names:
+                raise ValueError(f"heart_steer needs the feature {n!r}; {type(base).__name__} has {names}")
+        self._i_law, self._i_bx, self._i_by, self._i_bz = (names.index(n) for n in needed)
+        self._n = len(names)
+        self.rate, self.isc_keep = float(rate), float(isc_keep)
+        self._step_rad = float(base.max_tilt_step)  # one action unit of tilt (rad)
+        self.action_space = env.action_space
+        self.observation_space = env.observation_space
+
+    def actions(self, features: NDArray[np.float64]) -> NDArray[np.float32]:
+        """The actions for a ``(n, n_features)`` batch of feature vectors."""
+        f = np.asarray(features, dtype=np.float64)
+        if f.ndim != 2 or f.shape[1] != self._n:
+            raise ValueError(f"features of shape {f.shape}; allowed: (n, {self._n})")
+        bx, by, bz = f[:, self._i_bx], f[:, self._i_by], f[:, self._i_bz]
+        # the tilt errors (in action units) that would point the beam (+z) at the prior
+        e_in = np.arctan2(bx, bz) / self._step_rad
+        e_out = -np.arctan2(by, bz) / self._step_rad
+        act = np.zeros((f.shape[0], 3))
+        act[:, 0] = np.clip(e_in, -self.rate, self.rate) - (1.0 - self.isc_keep) * f[:, self._i_law]
+        act[:, 1] = np.clip(e_out, -self.rate, self.rate)
+        return np.clip(act, -1.0, 1.0).astype(np.float32)
+
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[NDArray[np.float32], Any]:
+        return _predict(self, observation, state)
+
+
+SCRIPTED: Mapping[str, Mapping[str, Callable[..., Any]]] = {
+    "RusForensic-v0": {"fan_sweep": FanSweep},
+    "RusCardiac-v0": {"heart_steer": HeartSteer},
+}
 """Scripted policies by env id, then name."""
 
 

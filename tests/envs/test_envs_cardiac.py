@@ -262,3 +262,74 @@ def test_heart_prior_bearing_is_the_plan_prior_in_the_probe_frame_near_but_not_a
         assert 1e-3 < miss < 0.045
     finally:
         env.close()
+
+
+def _prior_angle(obs: np.ndarray) -> float:
+    """Angle (deg) between the beam (probe +z) and the heart prior's bearing in the features."""
+    i = FEATURE_INDEX["heart_prior_bearing_0"]
+    return float(np.degrees(np.arccos(np.clip(obs[i + 2], -1.0, 1.0))))
+
+
+def test_heart_steer_turns_each_tilt_toward_the_prior_and_cancels_part_of_the_isc():
+    """``scripted:heart_steer`` (policies.scripted) on synthetic features: a prior ahead asks for no tilt (only
+    the cancelled share of the ISC's increment); a prior to the probe's +x a positive in-plane tilt, to +y a
+    negative out-of-plane one, each saturated at ``rate``; small errors get a proportional step."""
+    from policies.scripted import HeartSteer
+
+    env = gym.make("RusCardiac-v0", subjects=SUBJECT, obs_mode="features")
+    try:
+        pol = HeartSteer(env, rate=0.125, isc_keep=0.5)
+        x = np.zeros((4, len(FEATURE_NAMES)))
+        i, law = FEATURE_INDEX["heart_prior_bearing_0"], FEATURE_INDEX["law_steer"]
+        x[:, i:i + 3] = [[0, 0, 1], [0.5, 0, 0.866], [0, 0.5, 0.866], [np.sin(0.002), 0, np.cos(0.002)]]
+        x[:, law] = [0.6, 0.0, 0.0, 0.0]
+        a = pol.actions(x)
+        step = env.unwrapped.max_tilt_step
+        np.testing.assert_allclose(a[0], [-0.3, 0.0, 0.0], atol=1e-7)  # half of the ISC's 0.6 cancelled
+        np.testing.assert_allclose(a[1], [0.125, 0.0, 0.0], atol=1e-7)
+        np.testing.assert_allclose(a[2], [0.0, -0.125, 0.0], atol=1e-7)
+        np.testing.assert_allclose(a[3], [0.002 / step, 0.0, 0.0], rtol=1e-5)  # inside the saturation: P law
+        for bad, match in (({"rate": 0.0}, "rate=0"), ({"isc_keep": 1.5}, r"isc_keep=1\.5")):
+            with pytest.raises(ValueError, match=match):
+                HeartSteer(env, **bad)
+        with pytest.raises(ValueError, match="features of shape"):
+            pol.actions(np.zeros((2, 3)))
+        with pytest.raises(ValueError, match="non-finite"):
+            pol.predict(np.full(len(FEATURE_NAMES), np.nan))
+    finally:
+        env.close()
+    absolute = gym.make("RusCardiac-v0", subjects=SUBJECT, obs_mode="features", action_mode="absolute")
+    try:
+        with pytest.raises(ValueError, match="action_mode='absolute'"):
+            HeartSteer(absolute)
+    finally:
+        absolute.close()
+
+
+def test_heart_steer_aims_the_beam_at_the_prior_and_sees_more_heart_than_the_paper_law():
+    """On a test subject's path (seed 0) the steer turns the beam toward the plan's heart prior — the env's tilt
+    signs are the ones the law assumes — and images more of the heart than ``isc_admittance`` at no more force
+    error."""
+    from policies.registry import resolve_policy
+
+    runs = {}
+    for name in ("isc_admittance", "scripted:heart_steer"):
+        env = gym.make("RusCardiac-v0", subjects=SUBJECT, obs_mode="features")
+        pol = resolve_policy(name, env, "RusCardiac-v0")
+        obs, _ = env.reset(seed=0)
+        angle, heart, f_err, done = [], [], [], False
+        while not done:
+            a, _ = pol.predict(obs)
+            obs, _, term, trunc, info = env.step(a)
+            angle.append(_prior_angle(obs))
+            heart.append(info["heart_area"])
+            f_err.append(info["force_error"])
+            done = term or trunc
+        env.close()
+        assert not term
+        runs[name] = (np.array(angle), float(np.mean(heart)), float(np.sqrt(np.mean(np.square(f_err)))))
+    (a_law, h_law, f_law), (a_st, h_st, f_st) = runs["isc_admittance"], runs["scripted:heart_steer"]
+    n = len(a_st) // 2
+    assert np.mean(a_st[n:]) < np.mean(a_law[n:]) - 3.0  # the beam turned toward the prior
+    assert h_st > 1.1 * h_law, (h_st, h_law)
+    assert f_st <= f_law + 0.05, (f_st, f_law)
