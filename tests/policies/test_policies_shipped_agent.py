@@ -22,15 +22,20 @@ def evaluation():  # type: ignore[no-untyped-def]
 
 def test_shipped_agent_loads_and_scans_the_current_env(evaluation) -> None:  # type: ignore[no-untyped-def]
     """The agent was trained on this env's observation (97 features): it loads, scans every test episode to
-    the end without a force abort, and keeps the force within 2 N RMS."""
+    the end without a force abort, keeps the force within 2 N RMS and below the law's error, and sees more of the
+    heart than the law."""
     summary = evaluation.results["summary"]["zoo:ppo"]
+    law = evaluation.results["summary"]["isc_admittance"]
     assert summary["terminated"]["mean"] == 0.0
     assert summary["force_rmse"]["mean"] < 2.0
     assert summary["mean_heart_area"]["mean"] > 0.05  # it looks at the heart
+    assert summary["force_rmse"]["mean"] <= law["force_rmse"]["mean"]  # 0.54 vs 0.70 N
+    assert summary["mean_heart_area"]["mean"] > law["mean_heart_area"]["mean"]  # 0.173 vs 0.146
 
 
-@pytest.mark.xfail(reason="issue #14 item 6 is open: the retrained agent does not yet beat isc_admittance on the "
-                   "visible heart area (README, 'Trained agent')", strict=False)
+@pytest.mark.xfail(reason="issue #14 item 6 is open: the shipped agent sees +15 % of the heart over isc_admittance on "
+                   "test 1100-1119 (+18 % on these three, CI across zero), the bar is +20 % (README, 'Trained agent')",
+                   strict=False)
 def test_shipped_agent_beats_isc_admittance_on_the_visible_heart_area(evaluation) -> None:  # type: ignore[no-untyped-def]
     """Issue #14's bar on three test subjects: visible heart area ≥ +20 % of isc_admittance's with the paired
     difference's 95 % CI above zero, μ0 higher, force RMSE no worse."""
