@@ -40,7 +40,8 @@ on subjects 2–9, against the law's visible heart area 0.121, μ0 0.365, force 
 the limit (0.25° per step) with half the ISC saw 0.157 (+30 %), μ0 0.378 (+4 %), 0.61 N; with the ISC cancelled
 0.164 (+36 %) but μ0 only +0.6 %; with the full ISC kept 0.159 at 0.71 N; at 0.25 of the limit the same heart
 at more force error; the out-of-plane steer alone +23 % at 0.69 N. The opposite tilt signs lose 10–25 % of the
-heart against the law, as the prior's direction would make them.
+heart against the law, as the prior's direction would make them. ``heart_steer_no_isc`` is the same aim with the
+ISC's increment cancelled whole (``isc_keep=0``).
 """
 
 from __future__ import annotations
@@ -196,7 +197,8 @@ class HeartSteer:
 
 SCRIPTED: Mapping[str, Mapping[str, Callable[..., Any]]] = {
     "RusForensic-v0": {"fan_sweep": FanSweep},
-    "RusCardiac-v0": {"heart_steer": HeartSteer},
+    "RusCardiac-v0": {"heart_steer": HeartSteer,
+                      "heart_steer_no_isc": lambda env: HeartSteer(env, isc_keep=0.0)},
 }
 """Scripted policies by env id, then name."""
 

@@ -294,6 +294,10 @@ def test_heart_steer_turns_each_tilt_toward_the_prior_and_cancels_part_of_the_is
                 HeartSteer(env, **bad)
         with pytest.raises(ValueError, match="features of shape"):
             pol.actions(np.zeros((2, 3)))
+        from policies.registry import resolve_policy
+
+        whole = resolve_policy("scripted:heart_steer_no_isc", env, "RusCardiac-v0")
+        np.testing.assert_allclose(whole.actions(x)[0], [-0.6, 0.0, 0.0], atol=1e-7)  # the ISC cancelled whole
         with pytest.raises(ValueError, match="non-finite"):
             pol.predict(np.full(len(FEATURE_NAMES), np.nan))
     finally:

@@ -29,12 +29,12 @@ def test_shipped_agent_loads_and_scans_the_current_env(evaluation) -> None:  # t
     assert summary["terminated"]["mean"] == 0.0
     assert summary["force_rmse"]["mean"] < 2.0
     assert summary["mean_heart_area"]["mean"] > 0.05  # it looks at the heart
-    assert summary["force_rmse"]["mean"] <= law["force_rmse"]["mean"]  # 0.54 vs 0.70 N
-    assert summary["mean_heart_area"]["mean"] > law["mean_heart_area"]["mean"]  # 0.173 vs 0.146
+    assert summary["force_rmse"]["mean"] <= law["force_rmse"]["mean"]  # 0.53 vs 0.70 N
+    assert summary["mean_heart_area"]["mean"] > law["mean_heart_area"]["mean"]  # 0.151 vs 0.146
 
 
-@pytest.mark.xfail(reason="issue #14 item 6 is open: the shipped agent sees +15 % of the heart over isc_admittance on "
-                   "test 1100-1119 (+18 % on these three, CI across zero), the bar is +20 % (README, 'Trained agent')",
+@pytest.mark.xfail(reason="issue #14 item 6 is open: the shipped agent sees +16 % of the heart over isc_admittance on "
+                   "test 1100-1119 (+3 % on these three, CI across zero), the bar is +20 % (README, 'Trained agent')",
                    strict=False)
 def test_shipped_agent_beats_isc_admittance_on_the_visible_heart_area(evaluation) -> None:  # type: ignore[no-untyped-def]
     """Issue #14's bar on three test subjects: visible heart area ≥ +20 % of isc_admittance's with the paired
