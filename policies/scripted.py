@@ -68,6 +68,22 @@ def _unwrapped(env: Any) -> Any:
     return base
 
 
+def _feature_indices(base: Any, name: str, needed: tuple[str, ...]) -> tuple[int, list[int]]:
+    """(the env's feature count, the indices of ``needed``); a missing feature is named."""
+    names = list(base.feature_names)
+    for n in needed:
+        if n not in names:
+            raise ValueError(f"{name} needs the feature {n!r}; {type(base).__name__} has {names}")
+    return len(names), [names.index(n) for n in needed]
+
+
+def _batch(features: Any, n: int) -> NDArray[np.float64]:
+    f = np.asarray(features, dtype=np.float64)
+    if f.ndim != 2 or f.shape[1] != n:
+        raise ValueError(f"features of shape {f.shape}; allowed: (n, {n})")
+    return f
+
+
 class FanSweep:
     """The ``fan_sweep`` law (module docstring) behind ``predict(obs, state, episode_start, deterministic)``."""
 
@@ -97,12 +113,8 @@ class FanSweep:
                              f"({f_target:g} N)")
         if not 0.0 < guard_rate <= 1.0:
             raise ValueError(f"guard_rate={guard_rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
-        names = list(base.feature_names)
-        for needed in ("tilt_out", "tilt_rate_1", "force_error"):
-            if needed not in names:
-                raise ValueError(f"fan_sweep needs the feature {needed!r}; {type(base).__name__} has {names}")
-        self._i_tilt, self._i_rate, self._i_err = (names.index(n) for n in ("tilt_out", "tilt_rate_1", "force_error"))
-        self._n = len(names)
+        self._n, (self._i_tilt, self._i_rate, self._i_err) = _feature_indices(
+            base, self.name, ("tilt_out", "tilt_rate_1", "force_error"))
         self.limit = amp_deg / max_tilt_deg  # in the feature's units (tilt / max_tilt)
         self.rate, self.depth_gain = float(rate), float(depth_gain)
         # the guard's threshold in the feature's units, (f − f_target) / f_target; +inf: no guard
@@ -113,9 +125,7 @@ class FanSweep:
 
     def actions(self, features: NDArray[np.float64]) -> NDArray[np.float32]:
         """The actions for a ``(n, n_features)`` batch of feature vectors."""
-        f = np.asarray(features, dtype=np.float64)
-        if f.ndim != 2 or f.shape[1] != self._n:
-            raise ValueError(f"features of shape {f.shape}; allowed: (n, {self._n})")
+        f = _batch(features, self._n)
         tilt, last, err = f[:, self._i_tilt], f[:, self._i_rate], f[:, self._i_err]
         up = np.where(last < 0.0, -1.0, 1.0)
         up = np.where(tilt >= self.limit, -1.0, np.where(tilt <= -self.limit, 1.0, up))
@@ -163,13 +173,8 @@ class HeartSteer:
             raise ValueError(f"rate={rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
         if not 0.0 <= isc_keep <= 1.0:
             raise ValueError(f"isc_keep={isc_keep!r}; allowed: the share of the ISC's increment kept, in [0, 1]")
-        names = list(base.feature_names)
-        needed = ("law_steer", "heart_prior_bearing_0", "heart_prior_bearing_1", "heart_prior_bearing_2")
-        for n in needed:
-            if n not in names:
-                raise ValueError(f"heart_steer needs the feature {n!r}; {type(base).__name__} has {names}")
-        self._i_law, self._i_bx, self._i_by, self._i_bz = (names.index(n) for n in needed)
-        self._n = len(names)
+        self._n, (self._i_law, self._i_bx, self._i_by, self._i_bz) = _feature_indices(
+            base, self.name, ("law_steer", "heart_prior_bearing_0", "heart_prior_bearing_1", "heart_prior_bearing_2"))
         self.rate, self.isc_keep = float(rate), float(isc_keep)
         self._step_rad = float(base.max_tilt_step)  # one action unit of tilt (rad)
         self.action_space = env.action_space
@@ -177,9 +182,7 @@ class HeartSteer:
 
     def actions(self, features: NDArray[np.float64]) -> NDArray[np.float32]:
         """The actions for a ``(n, n_features)`` batch of feature vectors."""
-        f = np.asarray(features, dtype=np.float64)
-        if f.ndim != 2 or f.shape[1] != self._n:
-            raise ValueError(f"features of shape {f.shape}; allowed: (n, {self._n})")
+        f = _batch(features, self._n)
         bx, by, bz = f[:, self._i_bx], f[:, self._i_by], f[:, self._i_bz]
         # the tilt errors (in action units) that would point the beam (+z) at the prior
         e_in = np.arctan2(bx, bz) / self._step_rad
