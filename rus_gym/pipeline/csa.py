@@ -68,6 +68,7 @@ from rus_gym.anatomy.atlas import Atlas
 from rus_gym.anatomy.cache import cache_dir
 from rus_gym.errors import CorruptFileError, DegenerateInputError, check_choice, check_range
 from rus_gym.files import write_atomic
+from rus_gym.world._chain import revolute_column
 from rus_gym.world.build import COUCH_HEIGHT
 from rus_gym.world.probes import PROBE_SHAPES
 from rus_gym.world.robots import ROBOTS, robot_urdf
@@ -218,16 +219,8 @@ def _fk_chain(placements: FloatArray, axes: NDArray[np.int64], M_probe: FloatArr
         T[:, :] = U
     _mul4(T, M_probe, U)
     for i in range(nj):
-        dx = U[0, 3] - origins[i, 0]
-        dy = U[1, 3] - origins[i, 1]
-        dz = U[2, 3] - origins[i, 2]
-        zx, zy, zz = zs[i, 0], zs[i, 1], zs[i, 2]
-        J[0, i] = zy * dz - zz * dy
-        J[1, i] = zz * dx - zx * dz
-        J[2, i] = zx * dy - zy * dx
-        J[3, i] = zx
-        J[4, i] = zy
-        J[5, i] = zz
+        revolute_column(J, i, zs[i, 0], zs[i, 1], zs[i, 2], U[0, 3] - origins[i, 0], U[1, 3] - origins[i, 1],
+                        U[2, 3] - origins[i, 2])
 
 
 @numba.njit(cache=True, inline="always")

@@ -98,6 +98,20 @@ def _joint_motion(t: int, x: float, out: FloatArray) -> None:  # pragma: no cove
         out[1, 1] = c
 
 
+@numba.njit(cache=True, inline="always")
+def revolute_column(J: FloatArray, c: int, ax: float, ay: float, az: float, rx: float, ry: float, rz: float
+                    ) -> None:  # pragma: no cover - jit
+    """Column ``c`` of a geometric Jacobian (rows: linear, angular velocity in world axes) for a revolute joint
+    of unit axis ``a`` whose axis point lies at ``−r`` from the frame origin: ``[a × r; a]``. Inlined into each
+    compiled kinematics kernel (this chain, the CSA's arm and the Panda's torque law)."""
+    J[0, c] = ay * rz - az * ry
+    J[1, c] = az * rx - ax * rz
+    J[2, c] = ax * ry - ay * rx
+    J[3, c] = ax
+    J[4, c] = ay
+    J[5, c] = az
+
+
 @numba.njit(cache=True, fastmath=False)
 def _fk_jacobian(types, parents, placements, q_index, frame_joint, frame_placement, T_world_root, q, oMi, T, J
                  ):  # pragma: no cover - jit
@@ -124,15 +138,8 @@ def _fk_jacobian(types, parents, placements, q_index, frame_joint, frame_placeme
             J[1, c] = wy
             J[2, c] = wz
         else:
-            dx = T[0, 3] - oMi[i, 0, 3]
-            dy = T[1, 3] - oMi[i, 1, 3]
-            dz = T[2, 3] - oMi[i, 2, 3]
-            J[0, c] = wy * dz - wz * dy
-            J[1, c] = wz * dx - wx * dz
-            J[2, c] = wx * dy - wy * dx
-            J[3, c] = wx
-            J[4, c] = wy
-            J[5, c] = wz
+            revolute_column(J, c, wx, wy, wz, T[0, 3] - oMi[i, 0, 3], T[1, 3] - oMi[i, 1, 3],
+                            T[2, 3] - oMi[i, 2, 3])
         i = parents[i]
 
 

@@ -31,6 +31,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from rus_gym.world._chain import revolute_column
+
 __all__ = ["TORQUE_SUBSTEPS", "TorqueLoop", "impedance_torque", "run_torque_period"]
 
 FloatArray = NDArray[np.float64]
@@ -68,14 +70,8 @@ def impedance_torque(p: FloatArray, R: FloatArray, anchors: FloatArray, axes: Fl
     n = q.shape[0]
     J = np.empty((6, n))
     for i in range(n):
-        a0, a1, a2 = axes[i, 0], axes[i, 1], axes[i, 2]
-        r0, r1, r2 = p[0] - anchors[i, 0], p[1] - anchors[i, 1], p[2] - anchors[i, 2]
-        J[0, i] = a1 * r2 - a2 * r1
-        J[1, i] = a2 * r0 - a0 * r2
-        J[2, i] = a0 * r1 - a1 * r0
-        J[3, i] = a0
-        J[4, i] = a1
-        J[5, i] = a2
+        revolute_column(J, i, axes[i, 0], axes[i, 1], axes[i, 2], p[0] - anchors[i, 0], p[1] - anchors[i, 1],
+                        p[2] - anchors[i, 2])
     # orientation error: quaternion of R_err = R_dᵀ R (Shepperd), w ≥ 0, vector part rotated by R_d
     E = R_d.T @ R
     tr = E[0, 0] + E[1, 1] + E[2, 2]
