@@ -68,26 +68,56 @@ def _unwrapped(env: Any) -> Any:
     return base
 
 
-def _feature_indices(base: Any, name: str, needed: tuple[str, ...]) -> tuple[int, list[int]]:
-    """(the env's feature count, the indices of ``needed``); a missing feature is named."""
-    names = list(base.feature_names)
-    for n in needed:
-        if n not in names:
-            raise ValueError(f"{name} needs the feature {n!r}; {type(base).__name__} has {names}")
-    return len(names), [names.index(n) for n in needed]
+class _FeatureLaw:
+    """A residual law of the ``features`` observation behind SB3's ``predict``: subclasses set ``name`` and
+    ``needed`` (the features they read, in :attr:`_idx` after ``__init__``) and implement :meth:`actions` on a
+    ``(n, n_features)`` batch."""
+
+    name: str
+    needed: tuple[str, ...]
+
+    def __init__(self, env: gym.Env[Any, Any]):
+        base = _unwrapped(env)
+        mode = str(getattr(getattr(base, "action_mode", ""), "value", getattr(base, "action_mode", "")))
+        if mode != "residual":
+            raise ValueError(f"{self.name} acts on top of the paper's law; action_mode={mode!r}; allowed: "
+                             "'residual'")
+        names = list(base.feature_names)
+        for n in self.needed:
+            if n not in names:
+                raise ValueError(f"{self.name} needs the feature {n!r}; {type(base).__name__} has {names}")
+        self._idx = [names.index(n) for n in self.needed]
+        self._n = len(names)
+        self._base = base
+        self.action_space = env.action_space
+        self.observation_space = env.observation_space
+
+    def _batch(self, features: Any) -> NDArray[np.float64]:
+        f = np.asarray(features, dtype=np.float64)
+        if f.ndim != 2 or f.shape[1] != self._n:
+            raise ValueError(f"features of shape {f.shape}; allowed: (n, {self._n})")
+        return f
+
+    def actions(self, features: NDArray[np.float64]) -> NDArray[np.float32]:
+        raise NotImplementedError
+
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[NDArray[np.float32], Any]:
+        x = observation["features"] if isinstance(observation, Mapping) else observation
+        x = np.asarray(x, dtype=np.float64)
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"{self.name} got a non-finite observation; allowed: finite features")
+        batched = x.ndim == 2
+        out = self.actions(x if batched else x[None])
+        return (out if batched else out[0]), state
 
 
-def _batch(features: Any, n: int) -> NDArray[np.float64]:
-    f = np.asarray(features, dtype=np.float64)
-    if f.ndim != 2 or f.shape[1] != n:
-        raise ValueError(f"features of shape {f.shape}; allowed: (n, {n})")
-    return f
-
-
-class FanSweep:
+class FanSweep(_FeatureLaw):
     """The ``fan_sweep`` law (module docstring) behind ``predict(obs, state, episode_start, deterministic)``."""
 
     name = "fan_sweep"
+    needed = ("tilt_out", "tilt_rate_1", "force_error")
 
     def __init__(
         self,
@@ -98,8 +128,8 @@ class FanSweep:
         guard_n: float | None = 5.0,
         guard_rate: float = 1.0,
     ):
-        base = _unwrapped(env)
-        _residual(base, self.name)
+        super().__init__(env)
+        base = self._base
         max_tilt_deg = float(np.rad2deg(base.max_tilt))
         if not 0.0 < amp_deg <= max_tilt_deg:
             raise ValueError(f"amp_deg={amp_deg!r}; allowed: 0 < amp_deg <= max_tilt_deg ({max_tilt_deg:g})")
@@ -113,19 +143,16 @@ class FanSweep:
                              f"({f_target:g} N)")
         if not 0.0 < guard_rate <= 1.0:
             raise ValueError(f"guard_rate={guard_rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
-        self._n, (self._i_tilt, self._i_rate, self._i_err) = _feature_indices(
-            base, self.name, ("tilt_out", "tilt_rate_1", "force_error"))
+        self._i_tilt, self._i_rate, self._i_err = self._idx
         self.limit = amp_deg / max_tilt_deg  # in the feature's units (tilt / max_tilt)
         self.rate, self.depth_gain = float(rate), float(depth_gain)
         # the guard's threshold in the feature's units, (f − f_target) / f_target; +inf: no guard
         self.guard_err = np.inf if guard_n is None else (float(guard_n) - f_target) / f_target
         self.guard_rate = float(guard_rate)
-        self.action_space = env.action_space
-        self.observation_space = env.observation_space
 
     def actions(self, features: NDArray[np.float64]) -> NDArray[np.float32]:
         """The actions for a ``(n, n_features)`` batch of feature vectors."""
-        f = _batch(features, self._n)
+        f = self._batch(features)
         tilt, last, err = f[:, self._i_tilt], f[:, self._i_rate], f[:, self._i_err]
         up = np.where(last < 0.0, -1.0, 1.0)
         up = np.where(tilt >= self.limit, -1.0, np.where(tilt <= -self.limit, 1.0, up))
@@ -138,51 +165,26 @@ class FanSweep:
         act[:, 2] = np.clip(-self.depth_gain * err, -1.0, 1.0)
         return act.astype(np.float32)
 
-    def predict(
-        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> tuple[NDArray[np.float32], Any]:
-        return _predict(self, observation, state)
 
-
-def _residual(base: Any, name: str) -> None:
-    mode = str(getattr(getattr(base, "action_mode", ""), "value", getattr(base, "action_mode", "")))
-    if mode != "residual":
-        raise ValueError(f"{name} acts on top of the paper's law; action_mode={mode!r}; allowed: 'residual'")
-
-
-def _predict(policy: Any, observation: Any, state: Any) -> tuple[NDArray[np.float32], Any]:
-    """SB3's ``predict`` contract for a law of the features: single or batched, dict or plain observations."""
-    x = observation["features"] if isinstance(observation, Mapping) else observation
-    x = np.asarray(x, dtype=np.float64)
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"{policy.name} got a non-finite observation; allowed: finite features")
-    batched = x.ndim == 2
-    out = policy.actions(x if batched else x[None])
-    return (out if batched else out[0]), state
-
-
-class HeartSteer:
+class HeartSteer(_FeatureLaw):
     """The ``heart_steer`` law (module docstring) behind ``predict(obs, state, episode_start, deterministic)``."""
 
     name = "heart_steer"
+    needed = ("law_steer", "heart_prior_bearing_0", "heart_prior_bearing_1", "heart_prior_bearing_2")
 
     def __init__(self, env: gym.Env[Any, Any], rate: float = 0.125, isc_keep: float = 0.5):
-        base = _unwrapped(env)
-        _residual(base, self.name)
+        super().__init__(env)
         if not 0.0 < rate <= 1.0:
             raise ValueError(f"rate={rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
         if not 0.0 <= isc_keep <= 1.0:
             raise ValueError(f"isc_keep={isc_keep!r}; allowed: the share of the ISC's increment kept, in [0, 1]")
-        self._n, (self._i_law, self._i_bx, self._i_by, self._i_bz) = _feature_indices(
-            base, self.name, ("law_steer", "heart_prior_bearing_0", "heart_prior_bearing_1", "heart_prior_bearing_2"))
+        self._i_law, self._i_bx, self._i_by, self._i_bz = self._idx
         self.rate, self.isc_keep = float(rate), float(isc_keep)
-        self._step_rad = float(base.max_tilt_step)  # one action unit of tilt (rad)
-        self.action_space = env.action_space
-        self.observation_space = env.observation_space
+        self._step_rad = float(self._base.max_tilt_step)  # one action unit of tilt (rad)
 
     def actions(self, features: NDArray[np.float64]) -> NDArray[np.float32]:
         """The actions for a ``(n, n_features)`` batch of feature vectors."""
-        f = _batch(features, self._n)
+        f = self._batch(features)
         bx, by, bz = f[:, self._i_bx], f[:, self._i_by], f[:, self._i_bz]
         # the tilt errors (in action units) that would point the beam (+z) at the prior
         e_in = np.arctan2(bx, bz) / self._step_rad
@@ -191,11 +193,6 @@ class HeartSteer:
         act[:, 0] = np.clip(e_in, -self.rate, self.rate) - (1.0 - self.isc_keep) * f[:, self._i_law]
         act[:, 1] = np.clip(e_out, -self.rate, self.rate)
         return np.clip(act, -1.0, 1.0).astype(np.float32)
-
-    def predict(
-        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> tuple[NDArray[np.float32], Any]:
-        return _predict(self, observation, state)
 
 
 SCRIPTED: Mapping[str, Mapping[str, Callable[..., Any]]] = {
