@@ -506,6 +506,8 @@ class RusEnv(gym.Env[Any, NDArray[np.float32]]):
             info = self._step_task(a, book)
             obs = self._observe()
         reason = self.termination.check(float(info.get("force", 0.0)), bool(info.get("in_contact", True)), self.dt)
+        if reason is None:  # an env's own safety abort (e.g. RusMuscle-v0's pause timeout)
+            reason = info.pop("abort_reason", None)
         terminated = reason is not None
         if reason is not None:
             info["termination"] = reason

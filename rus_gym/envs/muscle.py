@@ -18,7 +18,8 @@ The hybrid law (Eq. 6–8, :class:`rus_gym.control.hybrid_force.PIForceControlle
 reference pose along the probe's z by ``p_adj = k_p f_ez + k_i ∫ f_ez dt`` once per control period — ARUS reads
 the force from the joint torques at 30 Hz at most (IV-B, Eq. 10), so the force loop runs at the 30 Hz control rate
 — and is off out of contact; the safety rules of II-E pause the scan above 6 N (the probe holds its place along
-the path while the PI law lowers the force, until it is below 4.8 N) and abort it above 15 N. The agent acts on
+the path and backs off at ``retract_speed``, 5 mm/s, past the PI law's clamp if it must, until the force is below
+4.8 N; then the PI law resumes from there) and abort it above 15 N. The agent acts on
 the probe's tilt and depth on top of the law (``action_mode="residual"``) or instead of it (``"absolute"``).
 
 Every frame is segmented once (``segmentation``: the documented label-noise model by default, or the shipped
@@ -65,11 +66,13 @@ The probe on the trajectory's first pose, the reference pushed ``f_dz (1/K_cart 
 indentation the impedance spring and the tissue share at 3 N), settled for 3 control periods; the PI integral at 0.
 
 ## Episode End
-Termination: force above ``force_abort`` (15 N, the paper's abort), or contact lost for longer than
-``contact_loss_s``. Truncation: the end of the last scan phase (the trajectory, then the re-scans of the visual
-servo). The last step's ``info`` holds the episode's results (``final_*``): the reconstruction's distance to the
-true surfaces (RMSE, mean, sd, all classes and per class), target coverage, force RMSE / mean / sd / MRE, position
-tracking RMSE, execution time, frames re-queued, gap points and re-scan length.
+Termination: force above ``force_abort`` (15 N, the paper's abort), contact lost for longer than
+``contact_loss_s``, or a safety pause the force cannot leave within ``pause_timeout_s`` (5 s; ``"pause_timeout"``:
+the paper's pause is momentary and names no way out). Truncation: the end of the last scan phase (the trajectory,
+then the re-scans of the visual servo). The last step's ``info`` holds the episode's results (``final_*``): the
+reconstruction's distance to the true surfaces (RMSE, mean, sd, all classes and per class), target coverage, force
+RMSE / mean / sd / MRE, position tracking RMSE, execution time, frames re-queued, gap points and re-scan length;
+:meth:`MuscleEnv.reconstruction_errors` gives every point's distance with its frame.
 
 ## Arguments
 ``subjects`` (a split, ids, or ``"arus_simple"`` / ``"arus_realistic"`` — alone or in a list with ids; the
@@ -78,7 +81,8 @@ phantoms' canonical names ``arus_forearm_simple`` / ``arus_forearm_realistic`` t
 ``scan_speed`` (m/s, 0.005; the paper's robot took 295 s for its phantom), ``transit_speed`` (m/s, 0.015),
 ``f_desired`` (N, 3), ``k_p`` (m/N, 2e-4), ``k_i`` (m/(N·s), 1e-3), ``max_tilt_step_deg`` (1), ``max_tilt_deg``
 (15), ``max_depth_mm`` (4; also the PI law's clamp), weights ``w_segmentation, w_coverage, w_force, w_action``,
-``render_mode``, ``force_abort``, ``contact_loss_s``, ``task_cache_size``.
+``render_mode``, ``force_abort``, ``contact_loss_s``, ``pause_timeout_s`` (s, 5), ``retract_speed`` (m/s, 0.005; the
+pause's back-off), ``task_cache_size``.
 
 Segmentation ``"label_noise"`` (the default, for training speed; :func:`label_noise_segmentation`): the true class
 image where the frame is visible (coupled, not shadowed, echo above the noise floor), each class's region eroded
@@ -453,6 +457,8 @@ class MuscleEnv(RusEnv):
         render_mode: str | None = None,
         force_abort: float = 15.0,
         contact_loss_s: float = 0.5,
+        pause_timeout_s: float = 5.0,
+        retract_speed: float = 0.005,
         task_cache_size: int = 8,
     ):
         super().__init__(subjects=_canonical_subjects(subjects), obs_mode=obs_mode, action_mode=action_mode,
@@ -468,7 +474,9 @@ class MuscleEnv(RusEnv):
                                  f"{sorted(PHANTOM_SUBJECTS)}")
         self.visual_servoing = check_choice("visual_servoing", visual_servoing, VISUAL_SERVOING)
         self.segmentation = check_choice("segmentation", segmentation, SEGMENTATIONS)
-        self._positive(scan_speed=scan_speed, transit_speed=transit_speed, f_desired=f_desired)
+        self._positive(scan_speed=scan_speed, transit_speed=transit_speed, f_desired=f_desired,
+                       pause_timeout_s=pause_timeout_s, retract_speed=retract_speed)
+        self.pause_timeout_s, self.retract_speed = float(pause_timeout_s), float(retract_speed)
         for name, v in (("k_p", k_p), ("k_i", k_i)):
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}={v!r}; allowed: a finite gain >= 0")
@@ -550,7 +558,7 @@ class MuscleEnv(RusEnv):
 
     def _reset_task(self, options: dict[str, Any]) -> dict[str, Any]:
         from rus_gym.control.hybrid_force import PIForceController
-        from rus_gym.control.safety import SafetyMonitor
+        from rus_gym.control.safety import PAUSE_FORCE_N, SafetyMonitor
         from rus_gym.control.visual_servoing import LocalVisualServo
 
         task: MuscleTask = self.task
@@ -558,7 +566,8 @@ class MuscleEnv(RusEnv):
         self._seg_rng = np.random.default_rng(int(self.np_random.integers(2**63 - 1)))
         self._n_classes = len(task.classes)
         self._pi = PIForceController(self.f_desired, self.k_p, self.k_i, max_offset=self.max_depth)
-        self._safety = SafetyMonitor()
+        self._safety = SafetyMonitor(abort_force=max(self.termination.force_abort, 1.01 * PAUSE_FORCE_N),
+                                     max_pause_s=self.pause_timeout_s)
         self._local = (LocalVisualServo(self._n_classes, task.pixel)
                        if self.visual_servoing in ("local", "both") else None)
         self._cmd = ProbeCommand(self.max_tilt_step, self.max_tilt, self.max_depth)
@@ -572,7 +581,7 @@ class MuscleEnv(RusEnv):
         self._frame_index = 0
         self._frame_s: dict[int, float] = {}
         self._pending: dict[int, tuple[NDArray[Any], ...]] = {}
-        self._surface_points: list[tuple[NDArray[np.float64], NDArray[np.uint8]]] = []
+        self._surface_points: list[tuple[NDArray[np.float64], NDArray[np.uint8], int]] = []  # pts, class, frame
         self._occupied = np.zeros((self._n_classes - 1, int(np.prod(task.grid_shape))), bool)
         self._forces: list[float] = []
         self._pos_err: list[float] = []
@@ -747,7 +756,11 @@ class MuscleEnv(RusEnv):
         self._recording = record
         if record:
             self._reconstruct(lab, truth, T_body_probe, reading.force, mean_conf)
-        self._law_depth = self._pi.step(reading.force, self.dt, reading.in_contact)
+        if self._pause:  # the safety pause backs off at retract_speed, past the law's clamp if it must
+            self._law_depth -= self.retract_speed * self.dt
+            self._pi.hold(self._law_depth)
+        else:
+            self._law_depth = self._pi.step(reading.force, self.dt, reading.in_contact)
 
     def _reconstruct(self, lab: NDArray[np.uint8], truth: NDArray[np.uint8], T_body_probe: NDArray[np.float64],
                      force: float, confidence: float) -> None:
@@ -788,7 +801,7 @@ class MuscleEnv(RusEnv):
             return
         pts, cls, flat, cls_occ = item
         if len(pts):
-            self._surface_points.append((pts, cls))
+            self._surface_points.append((pts, cls, k))
         self._occupied[cls_occ.astype(np.int64) - 1, flat] = True
 
     def _class_points(self) -> list[NDArray[np.float64]]:
@@ -796,8 +809,8 @@ class MuscleEnv(RusEnv):
         n = self._n_classes - 1
         if not self._surface_points:
             return [np.zeros((0, 3)) for _ in range(n)]
-        pts = np.concatenate([p for p, _ in self._surface_points])
-        cls = np.concatenate([c for _, c in self._surface_points])
+        pts = np.concatenate([p for p, _, _ in self._surface_points])
+        cls = np.concatenate([c for _, c, _ in self._surface_points])
         return [pts[cls == c + 1] for c in range(n)]
 
     def _coverage_fraction(self) -> float:
@@ -824,7 +837,7 @@ class MuscleEnv(RusEnv):
         self._steps += 1
         record = bool(self._record[self._pose_index()])
         self._sense(record=record)
-        state = self._safety.update(self._reading.force)
+        state = self._safety.update(self._reading.force, self.dt)
         self._pause = state is SafetyState.PAUSE
         f = self._reading.force
         e = f - self.f_desired
@@ -843,6 +856,8 @@ class MuscleEnv(RusEnv):
         self._history.append((f, self._dice))
         info = self._info()
         info["path_end"] = path_end
+        if state is SafetyState.ABORT and self._safety.abort_reason == "pause_timeout":
+            info["abort_reason"] = "pause_timeout"
         return info
 
     def _info(self) -> dict[str, Any]:
@@ -876,17 +891,15 @@ class MuscleEnv(RusEnv):
         if self._local is not None:
             self._judged(self._local.flush())
         out: dict[str, Any] = {"final_coverage": self._coverage_fraction()}
-        all_d: list[NDArray[np.float64]] = []
-        for c, (name, pts) in enumerate(zip(task.classes[1:], self._class_points())):
-            tree = task.surface_trees[c]
-            if tree is None or len(pts) == 0:
-                out[f"final_reconstruction_rmse_{name}"] = float("nan")
-                continue
-            d, _ = tree.query(pts)
-            all_d.append(np.asarray(d))
-            out[f"final_reconstruction_rmse_{name}"] = float(np.sqrt(np.mean(np.square(d))))
-        if all_d:
-            d = np.concatenate(all_d)
+        err = self.reconstruction_errors()
+        scored = np.isfinite(err["distance"])
+        for c, name in enumerate(task.classes[1:]):
+            dc = err["distance"][err["class"] == c + 1]
+            out[f"final_reconstruction_rmse_{name}"] = (float(np.sqrt(np.mean(np.square(dc))))
+                                                       if len(dc) and task.surface_trees[c] is not None
+                                                       else float("nan"))
+        if scored.any():
+            d = err["distance"][scored]
             out["final_reconstruction_rmse"] = float(np.sqrt(np.mean(d**2)))
             out["final_reconstruction_mean"] = float(d.mean())
             out["final_reconstruction_sd"] = float(d.std())
@@ -912,6 +925,29 @@ class MuscleEnv(RusEnv):
         if self.task is None:
             raise RuntimeError("reconstruction() called before reset()")
         return dict(zip(self.task.classes[1:], self._class_points()))
+
+    def reconstruction_errors(self) -> dict[str, NDArray[Any]]:
+        """Every accepted surface point's distance to its class's true surface, with where it came from — what
+        ``final_reconstruction_rmse`` averages, per point: ``distance`` (m; NaN for a class without a true
+        surface), ``class`` (index into the task's classes, 1…), ``frame`` (the recorded frame's index) and
+        ``arc`` (its pose's arc length along the main trajectory, m; NaN for frames of the re-scan phases)."""
+        if self.task is None:
+            raise RuntimeError("reconstruction_errors() called before reset()")
+        task: MuscleTask = self.task
+        if not self._surface_points:
+            return {"distance": np.zeros(0), "class": np.zeros(0, np.uint8), "frame": np.zeros(0, np.int64),
+                    "arc": np.zeros(0)}
+        pts = np.concatenate([p for p, _, _ in self._surface_points])
+        cls = np.concatenate([c for _, c, _ in self._surface_points])
+        frame = np.concatenate([np.full(len(p), k, np.int64) for p, _, k in self._surface_points])
+        dist = np.full(len(pts), np.nan)
+        for c in np.unique(cls):
+            tree = task.surface_trees[int(c) - 1]
+            if tree is not None:
+                m = cls == c
+                dist[m] = tree.query(pts[m])[0]
+        arc = np.array([self._frame_s[int(k)] for k in frame], np.float64)
+        return {"distance": dist, "class": cls, "frame": frame, "arc": arc}
 
     def save_force_heat_map(self, out: str | Path) -> Path:
         """Fig. 12 (right) of the episode so far as a PNG (:func:`rus_gym.pipeline.muscle_metrics.force_heat_map`)."""

@@ -41,6 +41,24 @@ def test_safety_thresholds_and_latch():
         SafetyMonitor(pause_force=10, abort_force=5)
 
 
+def test_safety_pause_timeout_aborts_and_a_resume_restarts_the_clock():
+    s = SafetyMonitor(max_pause_s=0.1)
+    assert s.update(6.5, 0.04) is SafetyState.PAUSE and s.paused_s == 0.0  # the pause starts here
+    assert s.update(5.5, 0.04) is SafetyState.PAUSE and s.paused_s == pytest.approx(0.04)
+    assert s.update(4.0, 0.04) is SafetyState.OK and s.paused_s == 0.0  # resumed: the clock restarts
+    for _ in range(3):
+        assert s.update(6.5, 0.04) is SafetyState.PAUSE
+    assert s.update(6.5, 0.04) is SafetyState.ABORT and s.abort_reason == "pause_timeout"
+    assert s.update(0.0, 0.04) is SafetyState.ABORT  # latched like the force abort
+    s.reset()
+    assert s.abort_reason is None and s.update(16.0, 0.04) is SafetyState.ABORT and s.abort_reason == "force"
+    assert SafetyMonitor().update(6.5) is SafetyState.PAUSE  # without max_pause_s no time step is needed
+    with pytest.raises(ValueError, match="dt=None"):
+        SafetyMonitor(max_pause_s=1.0).update(6.5)
+    with pytest.raises(ValueError, match="max_pause_s=0"):
+        SafetyMonitor(max_pause_s=0)
+
+
 def test_two_sensor_rule():
     assert two_sensor_adjustment(4.5, 4.5).d == 0.0
     both_low = two_sensor_adjustment(1.0, 1.0)

@@ -115,6 +115,30 @@ def test_local_vs_requeues_frames_pressed_out_of_tolerance(base_env):
     assert all(0.0 <= x <= env.unwrapped.task.cum[-1] for x in s)
 
 
+def test_safety_pause_backs_off_past_the_law_clamp_and_a_stuck_pause_ends_the_episode(base_env):
+    # asking 7 N drives the force past the 6 N pause: the probe backs off below 4.8 N and the scan goes on
+    env = _env_like(base_env, f_desired=7.0, max_depth_mm=1.0)
+    env.reset(seed=4)
+    paused, depth, info = 0, [], {}
+    for _ in range(250):
+        _, _, term, trunc, info = env.step(np.zeros(3))
+        paused += info["safety_pause"]
+        depth.append(env.unwrapped._law_depth)
+        assert not term
+    assert 0 < paused < 250  # it paused and resumed (the law pushes back to 7 N, so it pauses again)
+    assert min(depth) < -2.0e-3  # backed off past the law's 1 mm clamp
+    assert info["progress"] > 0.01  # and the scan moves on between pauses
+    # a pause the force cannot leave (no back-off to speak of) ends the episode instead of holding it for ever
+    env = _env_like(base_env, f_desired=7.0, retract_speed=1e-9, pause_timeout_s=0.5)
+    env.reset(seed=4)
+    for _ in range(400):
+        _, _, term, trunc, info = env.step(np.zeros(3))
+        if term or trunc:
+            break
+    assert term and info["termination"] == "pause_timeout"
+    assert np.isfinite(info["final_force_rmse"])
+
+
 def obs_law(env):
     return float(env.unwrapped._law_depth / env.unwrapped.max_depth)
 
@@ -176,6 +200,8 @@ def test_short_episode_reports_the_final_metrics(base_env, tmp_path):
     ({"scan_speed": -1.0}, "scan_speed=-1.0"),
     ({"k_i": float("nan")}, "k_i=nan"),
     ({"w_force": -0.5}, "w_force=-0.5"),
+    ({"pause_timeout_s": 0.0}, "pause_timeout_s=0.0"),
+    ({"retract_speed": float("inf")}, "retract_speed=inf"),
     ({"subjects": "arus_simpel"}, "arus_simpel"),
     ({"subjects": "cirs_thyroid_074"}, "cirs_thyroid_074"),
 ])
