@@ -70,7 +70,7 @@ def run_episode(env: Any, subject: int, tilt: tuple[float, float], seed: int, se
     err = u.reconstruction_errors()
     ok = np.isfinite(err["distance"])
     d, arc = err["distance"][ok], err["arc"][ok]
-    length = float(np.nanmax(u._s_main))
+    length = float(u.task.cum[-1])  # the main trajectory's arc length
     seg = np.where(np.isfinite(arc), np.floor(np.nan_to_num(arc) / max(length, 1e-9) * segments), segments - 1)
     seg = np.clip(seg.astype(np.int64), 0, segments - 1)
     return Run(subject=int(subject), tilt=(float(tilt[0]), float(tilt[1])),

@@ -806,12 +806,16 @@ class MuscleEnv(RusEnv):
 
     def _class_points(self) -> list[NDArray[np.float64]]:
         """The accepted frames' outline points (body frame) per foreground class."""
-        n = self._n_classes - 1
+        pts, cls, _ = self._stacked_points()
+        return [pts[cls == c + 1] for c in range(self._n_classes - 1)]
+
+    def _stacked_points(self) -> tuple[NDArray[np.float64], NDArray[np.uint8], NDArray[np.int64]]:
+        """The accepted frames' outline points (body frame), their classes and their frames' indices, stacked."""
         if not self._surface_points:
-            return [np.zeros((0, 3)) for _ in range(n)]
-        pts = np.concatenate([p for p, _, _ in self._surface_points])
-        cls = np.concatenate([c for _, c, _ in self._surface_points])
-        return [pts[cls == c + 1] for c in range(n)]
+            return np.zeros((0, 3)), np.zeros(0, np.uint8), np.zeros(0, np.int64)
+        return (np.concatenate([p for p, _, _ in self._surface_points]),
+                np.concatenate([c for _, c, _ in self._surface_points]),
+                np.concatenate([np.full(len(p), k, np.int64) for p, _, k in self._surface_points]))
 
     def _coverage_fraction(self) -> float:
         return float(self._n_filled / self._n_target)
@@ -934,12 +938,7 @@ class MuscleEnv(RusEnv):
         if self.task is None:
             raise RuntimeError("reconstruction_errors() called before reset()")
         task: MuscleTask = self.task
-        if not self._surface_points:
-            return {"distance": np.zeros(0), "class": np.zeros(0, np.uint8), "frame": np.zeros(0, np.int64),
-                    "arc": np.zeros(0)}
-        pts = np.concatenate([p for p, _, _ in self._surface_points])
-        cls = np.concatenate([c for _, c, _ in self._surface_points])
-        frame = np.concatenate([np.full(len(p), k, np.int64) for p, _, k in self._surface_points])
+        pts, cls, frame = self._stacked_points()
         dist = np.full(len(pts), np.nan)
         for c in np.unique(cls):
             tree = task.surface_trees[int(c) - 1]
