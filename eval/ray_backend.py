@@ -192,6 +192,7 @@ class EpisodeWorker:
         factory = self._factories.get(key)
         if factory is None:
             factory = self._factories[key] = EnvFactory(job.env_id, job.subjects, job.env_kwargs)
+        env = None
         try:
             env, options = factory.env_for(job.subject)
             if isinstance(job.policy, str):
@@ -207,6 +208,8 @@ class EpisodeWorker:
         except SubjectSetupError as exc:
             if job.subject is None or str(exc.subject) != str(job.subject):
                 raise
+            if env is not None:
+                factory.discard(env)
             return EpisodeOutcome(job.index, failed_subject=job.subject, error=str(exc.cause))
         return EpisodeOutcome(job.index, episode=ep)
 

@@ -392,7 +392,17 @@ class EnvFactory:
             env = self._envs["all"]
             if self.takes_subject_option is None:
                 probes = list(dict.fromkeys([subject, *self.fixed_subjects()[-1:]]))
-                self.takes_subject_option = all(self._probe_subject_option(env, s) for s in probes)
+                obeyed, raised = True, False
+                for s in probes:
+                    ok, failed = self._probe_subject_option(env, s)
+                    raised |= failed
+                    if not ok:
+                        obeyed = False
+                        break
+                self.takes_subject_option = obeyed
+                if raised:  # a probe's reset raised: that env's state is undefined, the episodes get a new one
+                    self.discard(env)
+                    env = self._envs["all"] = self._make(self.subjects)
             if self.takes_subject_option:
                 return env, {"subject": subject}
         if subject not in self._envs:
@@ -400,16 +410,25 @@ class EnvFactory:
         return self._envs[subject], None
 
     @staticmethod
-    def _probe_subject_option(env: gym.Env, subject: int | str | None) -> bool:
-        """Whether ``reset(options={"subject": subject})`` is accepted and (if reported) obeyed."""
+    def _probe_subject_option(env: gym.Env, subject: int | str | None) -> tuple[bool, bool]:
+        """Whether ``reset(options={"subject": subject})`` is accepted and (if reported) obeyed, and whether that
+        reset raised."""
         try:
             _, info = env.reset(seed=0, options={"subject": subject})
         except SubjectSetupError as exc:  # the env tried to build the subject it was asked for: obeyed
-            return str(exc.subject) == str(subject)
+            return str(exc.subject) == str(subject), True
         except (TypeError, KeyError, ValueError):
-            return False
+            return False, True
         reported = info.get("subject") if isinstance(info, Mapping) else None
-        return reported is None or str(reported) == str(subject)
+        return reported is None or str(reported) == str(subject), False
+
+    def discard(self, env: gym.Env) -> None:
+        """Close ``env`` and forget it, so that the next episode that needs it gets a new one. After a reset that
+        raised, an env's state is undefined — Gymnasium's passive checker, for one, has then used up its first
+        reset without data and fails the env's first step."""
+        for key in [k for k, e in self._envs.items() if e is env]:
+            del self._envs[key]
+        env.close()
 
     def close(self) -> None:
         """Close every env made so far."""
@@ -471,6 +490,7 @@ def rollout(
             if on_episode is not None:
                 on_episode(None)
             continue
+        env = None
         try:
             env, options = factory.env_for(subject)
             ep = run_episode(
@@ -487,6 +507,8 @@ def rollout(
             if subject is None or str(exc.subject) != str(subject):
                 raise  # not the subject this episode asked for: a fault of the env, not of a subject
             factory.failed[subject] = str(exc.cause)
+            if env is not None:
+                factory.discard(env)
             if on_episode is not None:
                 on_episode(None)
             continue

@@ -96,6 +96,15 @@ def test_a_subject_failing_in_a_baselines_envs_is_dropped_for_every_policy():
     assert _kwargs(r) == {"toy_track": {}, "fragile": {"fail_subjects": [8]}}
 
 
+def test_a_failing_first_subject_leaves_the_next_subjects_runnable():
+    # subject 8 is the first reset of fragile's env (the subject-option probe, then its episode); an env whose reset
+    # raised is replaced, else Gymnasium's passive checker fails the first step of subject 9
+    r = evaluate(ENV, ["fragile", "toy_track"], **{**ARGS, "subjects": "8,7"}).results
+    assert [f["subject"] for f in r["failed_subjects"]] == [8] and r["subjects"] == [7]
+    assert [e["subject"] for e in r["episodes"]["fragile"]] == [7, 7]
+    assert r["episodes"]["fragile"][0]["metrics"]["length"] > 1
+
+
 def test_cli_writes_the_kwargs_per_policy(tmp_path):
     out = tmp_path / "rep"
     with pytest.warns(BaselineEnvKwargsWarning):
