@@ -61,7 +61,7 @@ __all__ = [
     "source_hash",
 ]
 
-CODE_VERSION: Final = "anatomy-7"
+CODE_VERSION: Final = "anatomy-8"
 """Part of every cache key, together with a hash of the geometry sources (:func:`source_hash`)."""
 
 _GEOMETRY_SOURCES: Final = (

@@ -11,13 +11,15 @@ What is modelled, outer to inner (painting order matters, see :mod:`rus_gym.anat
 
 * skin, subcutaneous fat and muscle layers of the trunk (generalised cylinder with a half-elliptic
   anterior and a flatter posterior section), neck, head, deltoids, arms, forearms, hands, thighs, calves
-  and feet; layer thicknesses are parameters (fat from BMI);
-* breasts (a skin/fat mound with glandular tissue for female subjects, a small gland disc for male);
+  and feet; layer thicknesses are parameters (fat from BMI), the anterior fat thinner over the sternum;
+* breasts (a skin/fat mound with glandular tissue for female subjects, fallen laterally and flattened
+  as when supine; a small gland disc for male);
 * lungs (air-filled, superellipsoids inside the rib cage), liver (right lobe on the subject's right =
-  −x, left lobe across the midline), heart (pericardium, myocardium, four blood chambers; long axis
-  tilted by ``heart_azimuth`` / ``heart_elevation``), aorta (ascending, arch, descending along the
-  spine), inferior vena cava, kidneys (posterior, right one lower, with renal-sinus fat), thyroid lobes
-  and isthmus beside the trachea (air), carotid arteries and jugular veins;
+  −x, left lobe across the midline), heart (pericardium, myocardium, four blood chambers and the
+  right ventricle's inferior margin; long axis tilted by ``heart_azimuth`` / ``heart_elevation``),
+  aorta (ascending, arch, descending along the spine), inferior vena cava, kidneys (posterior, right one
+  lower, with renal-sinus fat), thyroid lobes and isthmus beside the trachea (air), carotid arteries and
+  jugular veins;
 * bones: ribs as curved tubes following the chest wall with intercostal gaps and costal cartilage
   (true ribs 1–7 to the sternum, false ribs to the costal margin, two floating ribs), sternum, clavicles,
   scapulae, spine (vertebral bodies with cartilage discs, spinous processes, spinal cord), pelvis (iliac
@@ -77,6 +79,10 @@ IN_FAT = masks(2)
 IN_MUSCLE = masks(3)
 FOREARM_BONE = masks(3, 5)
 IN_ORGAN = masks(5)
+#: width w (m) of the presternal thinning of the anterior subcutaneous fat, ``exp(−(x/w)²)``
+MEDIAL_FAT_WIDTH = 0.05
+#: lateral shift of the supine breast mound per metre of breast projection
+BREAST_SUPINE_SHIFT = 0.6
 
 
 @dataclass
@@ -134,6 +140,7 @@ def _rib_paths(
     p: SubjectParams,
     sc: Scene,
     fat: Callable[[float], float],
+    fat_x: Callable[[float, float], float],
     st_in: Callable[[float], float],
     y_t1: float,
     r_rib: float,
@@ -171,6 +178,8 @@ def _rib_paths(
                 base_in = ts + fat(y) + tm + r_rib + 0.035 * max(0.0, np.cos(phi)) ** 2
                 aa, btt, zc = sc.trunk_section(y, 0.0)
                 x_guess = (aa - base_in) * np.sin(phi)
+                if np.cos(phi) < 0:  # anterior: the fat thins towards the sternum
+                    base_in += fat_x(x_guess, y) - fat(y)
                 inset = base_in
                 if k <= n_true and abs(x_guess) < cart_x:
                     # the cartilage rises to the sternum's depth over its length
@@ -273,18 +282,47 @@ def build_body(p: SubjectParams) -> BodyModel:
         0.45 * td,
         0.40 * td,
     ]
-    # subcutaneous fat: thinner over the chest, thicker over the abdomen (and hips of female subjects)
+    # subcutaneous fat: thinner over the chest, thicker over the abdomen (and hips of female subjects).
+    # Over the sternum it thins further towards the midline: on coronary CT the presternal fat measures a
+    # median 9 mm (3–23 mm) in men and 20 mm (10–44 mm) in women (95 adults; Current Medical Imaging 21,
+    # e15734056362293, 2025, "presternal fatty tissue thickness"). The trunk's chest fat at the BMI of
+    # such coronary-CT cohorts (≈ 29–30) is 20 mm (men) and 27 mm (women), so d = 0.5 (men) and 0.3
+    # (women) of it is missing at the midline, fading with exp(−(x/5 cm)²): the pectoral fat at the
+    # midclavicular line stays whole.
     hip_fat = 1.2 if p.sex == "female" else 1.0
-    sc.set_profile(ys, a, bt, bb, fat_factor=[hip_fat, hip_fat, 1.2, 1.15, 0.8, 0.75, 0.7, 0.6, 0.6])
+    d_ps = 0.3 if p.sex == "female" else 0.5
+    sc.set_profile(
+        ys,
+        a,
+        bt,
+        bb,
+        fat_factor=[hip_fat, hip_fat, 1.2, 1.15, 0.8, 0.75, 0.7, 0.6, 0.6],
+        medial_fat=[0.0, 0.0, 0.0, 0.0, 0.0, d_ps, d_ps, d_ps, 0.5 * d_ps],
+    )
+    w_ps = MEDIAL_FAT_WIDTH
 
     def fat(y: float) -> float:
-        """Subcutaneous fat thickness of the trunk at station y."""
+        """Subcutaneous fat thickness of the trunk at station y (away from the sternum)."""
         return tf * sc.fat_factor(y)
+
+    def fat_x(x: float, y: float) -> float:
+        """Subcutaneous fat thickness of the anterior trunk at (x, y), thinner over the sternum."""
+        return fat(y) * sc.medial_fat(x, y, w_ps)
 
     y_bot, y_top = ys[0], ys[-1]
     for n, (tissue, mk) in enumerate((("skin", SKIN), ("fat", FAT), ("muscle", MUSCLE), ("soft_tissue", FILL))):
         inset = (0.0, ts, ts, ts + tm)[n]
-        sc.trunk(tissue, mk, inset, y_bot, y_top, fat=(0.0, 0.0, tf, tf)[n], surface=(n == 0), name="trunk")
+        sc.trunk(
+            tissue,
+            mk,
+            inset,
+            y_bot,
+            y_top,
+            fat=(0.0, 0.0, tf, tf)[n],
+            surface=(n == 0),
+            name="trunk",
+            medial_width=w_ps if n >= 2 else 0.0,
+        )
 
     def z_ant(x: float, y: float, inset: float = 0.0) -> float:
         """Height of the anterior trunk surface (shrunk by ``inset``) at (x, y), anatomical frame."""
@@ -525,10 +563,10 @@ def build_body(p: SubjectParams) -> BodyModel:
     y_l5 = y_t12 - 5 * pitch_l
 
     def st_in(y: float) -> float:
-        """Depth of the sternum's front under the skin at station y."""
-        return ts + fat(y) + 0.0075
+        """Depth of the sternum's centre under the skin at station y (its front 1 mm under the fat)."""
+        return ts + fat_x(0.0, y) + 0.0075
 
-    ribs = _rib_paths(p, sc, fat, st_in, y_t1, r_rib)
+    ribs = _rib_paths(p, sc, fat, fat_x, st_in, y_t1, r_rib)
 
     def rib_y(k: int, side: int, x: float) -> float:
         """Station y of the centre line of rib ``k`` where its anterior part crosses |x| (anatomical)."""
@@ -539,8 +577,17 @@ def build_body(p: SubjectParams) -> BodyModel:
     y_ch = Y(0.72)
     # chest wall: a shell of intercostal muscle as thick as the ribs under the muscle layer, so that the
     # pleura (lung surface) lies behind the ribs and not between them
-    sc.trunk("muscle", masks(4), ts + tm, Y(0.64), 0.0, fat=tf, name="intercostal_muscle")
-    sc.trunk("soft_tissue", masks(3), ts + tm + 2 * r_rib + 0.002, Y(0.64), 0.0, fat=tf, name="thoracic_cavity")
+    sc.trunk("muscle", masks(4), ts + tm, Y(0.64), 0.0, fat=tf, name="intercostal_muscle", medial_width=w_ps)
+    sc.trunk(
+        "soft_tissue",
+        masks(3),
+        ts + tm + 2 * r_rib + 0.002,
+        Y(0.64),
+        0.0,
+        fat=tf,
+        name="thoracic_cavity",
+        medial_width=w_ps,
+    )
     a_in, bt_in, zc_ch = sc.trunk_section(y_ch, cav)
     bb_in = zc_ch - cav
 
@@ -563,14 +610,14 @@ def build_body(p: SubjectParams) -> BodyModel:
     for k in (4, 5, 6):
         q = rib_cross(ribs[(k, 1)], x_ps)
         cart_depth = max(cart_depth, z_ant(x_ps, float(q[1])) - float(q[2]) + 0.005)
-    d_front = cart_depth + 0.002 - ts - fat(y_ics[4])  # wall below the fat (pectoral origin + cartilage)
+    d_front = cart_depth + 0.002 - ts - fat_x(x_ps, y_ics[4])  # wall below the fat (pectoral origin + cartilage)
     x_w0, x_w1 = -0.016, x_mcl - 0.012
     y_w0, y_w1 = rib_y(6, 1, x_ps), rib_y(3, 1, x_ps)
     Rw, front_pt = _chest_frame(sc, z_ant, 0.5 * (x_w0 + x_w1), 0.5 * (y_w0 + y_w1))
 
     def wall_front(x: float, y: float) -> float:
         """Height of the parasternal wall's inner surface (the front of the carve) at (x, y)."""
-        return z_ant(x, y, ts + fat(y) + d_front)
+        return z_ant(x, y, ts + fat_x(x, y) + d_front)
 
     n_w = Rw[:, 2]
     zf = wall_front(0.5 * (x_w0 + x_w1), 0.5 * (y_w0 + y_w1))
@@ -757,8 +804,30 @@ def build_body(p: SubjectParams) -> BodyModel:
     )
     land["aorta_bifurcation"] = np.array(aorta_pts[-1], dtype=np.float64)
     # the heart after the great vessels, so that it closes over the aortic root and the caval inflow
+    # The inferior (acute) margin: the right ventricle's diaphragmatic border runs almost horizontally
+    # from the apex to the right 6th costal cartilage (Moore's 8th ed., ch. 4, "Surface anatomy of the
+    # heart"; Gray's 41st ed., ch. 57), which an ellipsoid along the long axis cannot follow — its lower
+    # edge curves up medially and leaves the left parasternal 5th space without heart. A flattened lobe
+    # along that border (pericardium, myocardium and the right ventricle's inferior recess) fills it; its
+    # front lies against the parasternal wall of the 5th space, like the main body's in the 4th.
+    apex = ch + L_ * axis
+    r_end = np.array([-0.012, rib_y(6, -1, 0.012) + 0.006])
+    a_end = apex[:2] - 0.012 * axis[:2] / max(float(np.linalg.norm(axis[:2])), 1e-9)
+    mid = 0.5 * (a_end + r_end)
+    d_lobe = a_end - r_end
+    half_len = 0.5 * float(np.linalg.norm(d_lobe))
+    lobe_semi = np.array([0.017 * g, half_len, 0.6 * D_])  # local x: up the chest, y: along the border
+    R_lobe = frame_from_axis((float(d_lobe[0]), float(d_lobe[1]), 0.0))
+    h_lobe = _ellipsoid_top(R_lobe, lobe_semi + 0.0025, x_ps + 0.004 - mid[0], y_ics[5] - mid[1])
+    if h_lobe is None:  # the 5th space lies off the lobe: its centre column touches the wall instead
+        h_lobe = float(lobe_semi[2] + 0.0025)
+    z_lobe = wall_front(x_ps + 0.004, y_ics[5]) + 0.001 - h_lobe + p.heart_dz
+    c_lobe = np.array([mid[0], mid[1], z_lobe])
+    land["heart_inferior_margin"] = c_lobe
     sc.ellipsoid("pericardium", ORGAN, ch, tuple(peri), Rh, name="pericardium")
+    sc.ellipsoid("pericardium", ORGAN, c_lobe, tuple(lobe_semi + 0.0025), R_lobe, name="pericardium")
     sc.ellipsoid("myocardium", ORGAN, ch, (W_, L_, D_), Rh, name="myocardium")
+    sc.ellipsoid("myocardium", ORGAN, c_lobe, tuple(lobe_semi), R_lobe, name="myocardium")
     # Chambers in the heart's frame (local +y base → apex, +z anterior, +x = the subject's right and
     # inferior, see frame_from_axis): the right ventricle anterior and to the right of the left
     # ventricle with the septum between them, the left ventricle forming the apex and the left border,
@@ -774,15 +843,23 @@ def build_body(p: SubjectParams) -> BodyModel:
         c = ch + Rh @ (np.array(cc) * dims)
         sc.ellipsoid("blood", ORGAN, c, tuple(np.array(cs) * dims), Rh, name=cname)
         land[cname] = c
+    # the right ventricle's inferior recess, inside the lobe's 4 mm wall (the RV free wall is 3–5 mm)
+    sc.ellipsoid("blood", ORGAN, c_lobe, tuple(np.maximum(lobe_semi - 0.004, 0.002)), R_lobe, name="right_ventricle")
     # the descending aorta after the heart: it runs behind the left atrium, beside the spine
     sc.polyline("aorta", VESSEL, aorta_pts[2:], 0.011, name="aorta")
     # ---- breasts --------------------------------------------------------------------------------------
+    # Supine, the breast flattens towards the chest wall and falls away from the midline (prone-to-supine
+    # MRI: the tissue moves outward from the sagittal midline and towards the chest wall; Wang et al.
+    # 2020, Sci Rep 10:4858). The magnitudes are this model's choice, growing with the projection: the
+    # mound's centre moves BREAST_SUPINE_SHIFT × projection laterally, its height drops by a fifth and
+    # its base widens by 15 %, which keeps the medial slope off the left parasternal windows.
     bp = p.breast_projection
     for side in (1, -1):
-        xb, yb = side * 0.30 * tw, Y(0.72)
+        shift = BREAST_SUPINE_SHIFT * bp if bp > 0.012 else 0.0
+        xb, yb = side * (0.30 * tw + shift), Y(0.72)
         zs = z_ant(xb, yb)
         if bp > 0.012:
-            semi = np.array([0.062 + 0.4 * bp, 0.058 + 0.3 * bp, 1.3 * bp])
+            semi = np.array([1.15 * (0.062 + 0.4 * bp), 0.058 + 0.3 * bp, 0.8 * 1.3 * bp])
             _layers(
                 sc,
                 "ellipsoid",
@@ -796,8 +873,8 @@ def build_body(p: SubjectParams) -> BodyModel:
             sc.ellipsoid(
                 "breast",
                 IN_FAT,
-                (xb, yb, zs + 0.2 * bp),
-                (0.045 + 0.3 * bp, 0.045 + 0.2 * bp, 0.8 * bp),
+                (xb, yb, zs + 0.1 * bp),
+                (1.15 * (0.045 + 0.3 * bp), 0.045 + 0.2 * bp, 0.8 * 0.8 * bp),
                 name="breast",
             )
         else:

@@ -22,7 +22,9 @@ Shapes (local frame ``p_local = Rᵀ (p − c)``), one row of :data:`ROW` float6
   half-ellipse (half-width a(y), half-depth bt(y)) over a posterior one (a(y), bb(y)), centred at
   z = bb(y) so the back rests on the couch; the profile is piecewise linear in y and each layer shrinks
   all three semi-axes by its inset ``fixed + fat · fat_factor(y)`` (subcutaneous fat is thicker over
-  the abdomen than over the chest).
+  the abdomen than over the chest). A layer with a medial width ``w`` (row 22) thins the fat term of
+  its anterior half towards the midline, ``× (1 − d(y) exp(−(x/w)²))`` with d(y) the profile's sixth
+  row (the presternal fat is thinner than the pectoral, see :mod:`rus_gym.anatomy.model`).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ SUPERELLIPSOID: Final = 2
 TRUNK: Final = 3
 ROW: Final = 32
 # row layout: 0 type, 1 label, 2 mask, 3:6 centre, 6:15 R (row-major, local→body), 15:18 size,
-# 18:21 exponents, 21 surface flag, 22:24 spare, 24:27 bbox low, 27:30 bbox high
+# 18:21 exponents (TRUNK: 18 fat), 21 surface flag, 22 TRUNK medial width, 23 spare, 24:27 bbox low, 27:30 bbox high
 
 RANK_OF: Final[dict[str, int]] = {
     "air": 0,
@@ -359,9 +361,12 @@ def _interval(
     if row[16] > P1 or row[17] < P1:
         return 1.0, -1.0
     ys = prof[0]
-    inset = row[15] + row[18] * _interp(ys, prof[4], P1)
-    a = _interp(ys, prof[1], P1) - inset
-    bt = _interp(ys, prof[2], P1) - inset
+    ffy = _interp(ys, prof[4], P1)
+    inset = row[15] + row[18] * ffy
+    a0 = _interp(ys, prof[1], P1)
+    bt0 = _interp(ys, prof[2], P1)
+    a = a0 - inset
+    bt = bt0 - inset
     zc = _interp(ys, prof[3], P1)
     bb = zc - inset
     if a <= 0.0 or bt <= 0.0 or bb <= 0.0:
@@ -377,6 +382,29 @@ def _interval(
     ib = 1.0 / (bt * bt)
     u0, u1 = _quad(A0 + D2 * D2 * ib, B0 + 2.0 * Pz * D2 * ib, C0 + Pz * Pz * ib - 1.0)
     ts = -Pz / D2 if abs(D2) > 1e-12 else -1e30
+    w = row[22]
+    if w > 0.0 and row[18] > 0.0 and u0 <= u1 and prof.shape[0] > 5:
+        # medial thinning of the anterior fat: the inset's fat term times 1 − d(y) exp(−(x/w)²), x the
+        # local x where the line leaves the upper half; two fixed-point passes (x moves little)
+        dm = _interp(ys, prof[5], P1)
+        if dm > 0.0:
+            for _ in range(2):
+                xl = P0 + u1 * D0
+                ins = row[15] + row[18] * ffy * (1.0 - dm * np.exp(-(xl / w) ** 2))
+                au = a0 - ins
+                bu = bt0 - ins
+                if au <= 0.0 or bu <= 0.0:
+                    break
+                iau = 1.0 / (au * au)
+                ibu = 1.0 / (bu * bu)
+                v0, v1 = _quad(
+                    D0 * D0 * iau + D2 * D2 * ibu,
+                    2.0 * P0 * D0 * iau + 2.0 * Pz * D2 * ibu,
+                    P0 * P0 * iau + Pz * Pz * ibu - 1.0,
+                )
+                if v0 > v1:
+                    break
+                u0, u1 = v0, v1
     if u0 <= u1:
         u0 = max(u0, ts)
         if u0 <= u1:

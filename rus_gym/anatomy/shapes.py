@@ -47,7 +47,7 @@ class Scene:
     def __init__(self) -> None:
         self.rows: list[FloatArray] = []
         self.names: list[str] = []
-        self.profile: FloatArray = np.zeros((5, 2))
+        self.profile: FloatArray = np.zeros((6, 2))
         self.profile[0] = (0.0, 1.0)
         self.profile[4] = 1.0
         self._final: FloatArray | None = None
@@ -146,19 +146,34 @@ class Scene:
         ]
 
     def set_profile(
-        self, y: ArrayLike, a: ArrayLike, bt: ArrayLike, bb: ArrayLike, fat_factor: ArrayLike | None = None
+        self,
+        y: ArrayLike,
+        a: ArrayLike,
+        bt: ArrayLike,
+        bb: ArrayLike,
+        fat_factor: ArrayLike | None = None,
+        medial_fat: ArrayLike | None = None,
     ) -> None:
-        """Trunk profile: stations y (increasing), half-width a, anterior / posterior half-depths and the
-        local multiplier of the subcutaneous fat thickness (default 1)."""
+        """Trunk profile: stations y (increasing), half-width a, anterior / posterior half-depths, the
+        local multiplier of the subcutaneous fat thickness (default 1) and the fraction d of the anterior
+        fat missing at the midline in layers with a medial width (default 0; see :meth:`trunk`)."""
         ys = np.asarray(y, dtype=np.float64)
         if np.any(np.diff(ys) <= 0):
             raise ValueError("trunk profile stations y must increase strictly")
         ff = np.ones_like(ys) if fat_factor is None else np.asarray(fat_factor, dtype=np.float64)
-        self.profile = np.stack([ys, np.asarray(a, float), np.asarray(bt, float), np.asarray(bb, float), ff])
+        md = np.zeros_like(ys) if medial_fat is None else np.asarray(medial_fat, dtype=np.float64)
+        if np.any((md < 0) | (md >= 1)):
+            raise ValueError(f"medial_fat must lie in [0, 1), got {md.tolist()}")
+        self.profile = np.stack([ys, np.asarray(a, float), np.asarray(bt, float), np.asarray(bb, float), ff, md])
 
     def fat_factor(self, y: float) -> float:
         """Multiplier of the subcutaneous fat thickness at station y."""
         return float(np.interp(y, self.profile[0], self.profile[4]))
+
+    def medial_fat(self, x: float, y: float, width: float) -> float:
+        """Multiplier ``1 − d(y) exp(−(x/width)²)`` of the anterior fat at (x, y) in a medial layer."""
+        d = float(np.interp(y, self.profile[0], self.profile[5]))
+        return 1.0 - d * float(np.exp(-((x / width) ** 2))) if width > 0 else 1.0
 
     def trunk(
         self,
@@ -170,8 +185,11 @@ class Scene:
         fat: float = 0.0,
         surface: bool = False,
         name: str = "",
+        medial_width: float = 0.0,
     ) -> int:
-        """The trunk layer ``inset + fat · fat_factor(y)`` metres under the skin, between y_lo and y_hi."""
+        """The trunk layer ``inset + fat · fat_factor(y)`` metres under the skin, between y_lo and y_hi;
+        with ``medial_width`` w > 0 the fat term of its anterior half is thinned towards the midline by
+        :meth:`medial_fat` (the profile's d(y))."""
         i = self._add(
             TRUNK,
             tissue,
@@ -183,6 +201,7 @@ class Scene:
             name=name,
         )
         self.rows[i][18] = fat
+        self.rows[i][22] = max(medial_width, 0.0)
         return i
 
     # ---------------------------------------------------------------------------------------------------

@@ -175,8 +175,8 @@ FEATURE_HIGH = FEATURES.high
 
 
 HEART_PRIOR_OFFSET: Mapping[str, tuple[float, float, float]] = {
-    "parasternal": (-0.0116, 0.0262, -0.0622),  # train 0–95: sd 8.2, 14.6, 13.4 mm; 19.9 mm from the heart on average
-    "tang2024": (-0.0110, 0.0937, -0.0658),  # train 0–19: sd 10.0, 23.6, 18.7 mm; 29.6 mm on average
+    "parasternal": (-0.0115, 0.0259, -0.0549),  # train 0–95: sd 8.1, 14.8, 11.7 mm; 19.0 mm from the heart on average
+    "tang2024": (-0.0114, 0.0939, -0.0543),  # train 0–19: sd 10.1, 23.6, 13.6 mm; 27.1 mm on average
 }
 """Per ROI preset, the mean offset (body frame, m) from the centroid of the planned probe positions to the heart's
 centre (``landmarks["heart"]``) over training subjects:

@@ -4,7 +4,8 @@ Rules (cited in :mod:`rus_gym.anatomy.model`): the apex lies behind the left 5th
 or just medial of the midclavicular line (Moore's Clinically Oriented Anatomy 8th ed., ch. 4; Bickley,
 Bates' Guide 12th ed.); the right ventricle is anterior and to the right of the left ventricle, the atria
 posterior (Gray's 41st ed., ch. 57); the left parasternal 4th–5th spaces are lung-free (the cardiac
-notch) with the pericardium 2–4 cm under the skin (Lang et al. 2015, parasternal views); the lungs'
+notch) with the pericardium 2–4 cm under the skin (Lang et al. 2015, parasternal views), the presternal
+fat thinner than the pectoral (coronary CT, 2025); the supine breast leaves those windows flat; the lungs'
 anterior bases lie at the 6th rib in the MCL and the right dome of the diaphragm is higher than the left.
 
 Measured in the anatomical frame (posture roll and yaw set to 0, a rigid turn of the whole body) from
@@ -20,6 +21,7 @@ import pytest
 
 from rus_gym.anatomy import SPLITS, draw_params
 from rus_gym.anatomy.model import BodyModel, build_body, rib_cross
+from rus_gym.anatomy.raster import column_tops
 from rus_gym.anatomy.subject import VolumeSpec, rasterise_scene
 from rus_gym.anatomy.tissues import label
 
@@ -64,7 +66,7 @@ def window_stats(b: BodyModel) -> tuple[float, float]:
     """(skin-to-pericardium depth, lung-free fraction) over the left parasternal 4th–5th spaces."""
     x_ps = 0.028
     depths, free = [], []
-    for k in (4,):  # the 5th parasternal space lies at the heart's lower border (see the module notes)
+    for k in (4, 5):
         yc = 0.5 * (_rib_y(b, k, x_ps) + _rib_y(b, k + 1, x_ps))
         vol, z = _columns(b, x_ps - 0.004, x_ps + 0.008, yc - 0.003, yc + 0.003)
         for i in range(vol.shape[0]):
@@ -79,6 +81,28 @@ def window_stats(b: BodyModel) -> tuple[float, float]:
                 free.append(not (col[top:] == LUNG).any())
                 depths.append(z[body.max()] - z[top])
     return float(np.median(depths)) if depths else np.nan, float(np.mean(free))
+
+
+def anterior_fat(b: BodyModel, x: float, y: float) -> float:
+    """Thickness of the subcutaneous fat under the skin of the front at (x, y)."""
+    vol, _ = _columns(b, x, x + 0.0005, y, y + 0.0005, spacing=0.0005)
+    col = vol.labels[0, 0][::-1]  # from the top down
+    k = 0
+    while col[k] in (label("air"), label("skin")):
+        k += 1
+    n = 0
+    while col[k + n] == label("fat"):
+        n += 1
+    return n * float(vol.spacing[2])
+
+
+def window_slope_deg(b: BodyModel, k: int = 5) -> float:
+    """Steepest left-right slope of the skin over the left parasternal space k, 2–6 cm from the midline."""
+    y = 0.5 * (_rib_y(b, k, 0.028) + _rib_y(b, k + 1, 0.028))
+    xs = np.linspace(0.02, 0.06, 9)
+    sc = b.scene
+    z = column_tops(xs, np.array([y]), np.ascontiguousarray(sc.prims), np.ascontiguousarray(sc.profile))[0]
+    return float(np.degrees(np.arctan(np.abs(np.gradient(z, xs))).max()))
 
 
 def lung_base(b: BodyModel, side: str) -> float:
@@ -148,7 +172,6 @@ def test_chambers_right_ventricle_right_and_anterior_atria_posterior(bodies):
         assert (rv - L["heart"]) @ u > 0 > (lv - L["heart"]) @ u
 
 
-@pytest.mark.xfail(reason="issue #14: the wall is 3.3-5.2 cm deep at the window (cartilage depth)", strict=False)
 def test_parasternal_window_is_lung_free_and_2_to_4_cm_deep(bodies):
     depth = {}
     for sid, b in bodies.items():
@@ -159,6 +182,32 @@ def test_parasternal_window_is_lung_free_and_2_to_4_cm_deep(bodies):
             assert 0.020 <= d <= 0.040, (sid, d, draw_params(sid).bmi)
     bmi = [draw_params(i).bmi for i in depth]
     assert np.corrcoef(bmi, list(depth.values()))[0, 1] > 0.6  # deeper with BMI
+
+
+def test_presternal_fat_is_thinner_than_the_pectoral_as_on_coronary_ct(bodies):
+    """Presternal fat on coronary CT: median 9 mm in men, 20 mm in women (Current Medical Imaging 21,
+    e15734056362293, 2025); the pectoral fat at the midclavicular line is thicker."""
+    men, women = [], []
+    for sid, b in bodies.items():
+        p = draw_params(sid)
+        y = 0.5 * (_rib_y(b, 4, 0.028) + _rib_y(b, 5, 0.028))
+        ps, mcl = anterior_fat(b, 0.0, y), anterior_fat(b, _mcl(b), y)
+        assert 0.002 <= ps <= 0.044, (sid, ps)
+        assert ps < 0.8 * mcl, (sid, ps, mcl)
+        if 25.0 <= p.bmi <= 33.0:
+            (women if p.sex == "female" else men).append(ps)
+    assert len(men) >= 4 and len(women) >= 4
+    assert 0.006 <= np.median(men) <= 0.013, men
+    assert 0.012 <= np.median(women) <= 0.025, women
+    assert np.median(women) > 1.3 * np.median(men)
+
+
+def test_supine_breast_leaves_the_parasternal_windows_flat(bodies):
+    """Supine, the breast falls laterally (Wang et al. 2020): over the left parasternal 4th and 5th spaces
+    the skin stays within 25° of flat, so the probe's normal there does not turn away from the heart."""
+    for sid, b in bodies.items():
+        for k in (4, 5):
+            assert window_slope_deg(b, k) <= 25.0, (sid, k, draw_params(sid).breast_projection)
 
 
 @pytest.mark.xfail(reason="issue #14: the anterior-base measure is not yet validated", strict=False)

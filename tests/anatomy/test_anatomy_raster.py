@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rus_gym.anatomy.raster import rank_table, rasterise
+from rus_gym.anatomy.raster import column_tops, rank_table, rasterise
 from rus_gym.anatomy.shapes import Scene, masks
+from rus_gym.anatomy.tissues import label
 from rus_gym.geometry import rotx, roty, rotz
 
 
@@ -101,3 +102,49 @@ def test_trunk_cross_section_is_two_half_ellipses_on_the_couch():
 def test_superellipsoid_needs_convex_exponents():
     with pytest.raises(ValueError, match="exponents"):
         Scene().superellipsoid("liver", 1, (0, 0, 0), (0.1, 0.1, 0.1), (0.5, 2, 2))
+
+
+def _two_layer_depth(roll: float, d: float, w: float, fat: float) -> tuple[np.ndarray, np.ndarray, Scene]:
+    """(xs, vertical depth of the muscle layer under the surface at y = 0, scene) for a rolled trunk."""
+    sc = Scene()
+    sc.set_profile([-0.1, 0.1], [0.15, 0.15], [0.12, 0.12], [0.08, 0.08], medial_fat=[d, d])
+    sc.trunk("fat", masks(0), 0.0, -0.1, 0.1, surface=True)
+    sc.trunk("muscle", masks(0, 1, 2), 0.0, -0.1, 0.1, fat=fat, medial_width=w)
+    ry = np.array([[np.cos(roll), 0, np.sin(roll)], [0, 1, 0], [-np.sin(roll), 0, np.cos(roll)]])
+    P = sc.finalise(ry)
+    xs = np.linspace(-0.12, 0.12, 241)
+    top = column_tops(xs, np.array([0.0]), P, sc.profile)[0]
+    P_m = P.copy()
+    P_m[:, 21] = (np.arange(len(P)) == 1).astype(float)  # the muscle layer as the surface
+    return xs, top - column_tops(xs, np.array([0.0]), P_m, sc.profile)[0], sc
+
+
+@pytest.mark.parametrize("roll", [0.0, 0.12])
+def test_trunk_medial_fat_thins_the_front_towards_the_midline_only(roll):
+    """A layer with a medial width: its anterior inset's fat term is × (1 − d exp(−(x/w)²)). Checked
+    against the closed form on vertical columns (roll 0) and, rolled, against the same trunk with d = 0:
+    half the fat at the midline, nearly the whole of it 9 cm out and the whole on the back."""
+    d, w, fat = 0.5, 0.05, 0.02
+    xs, depth, sc = _two_layer_depth(roll, d, w, fat)
+    _, whole, _ = _two_layer_depth(roll, 0.0, w, fat)
+    if roll == 0.0:
+        for i in (120, 150, 220):  # x = 0, 3 cm, 10 cm
+            x = xs[i]
+            ins = fat * (1 - d * np.exp(-((x / w) ** 2)))
+            z_ref = 0.08 + (0.12 - ins) * np.sqrt(1 - (x / (0.15 - ins)) ** 2)
+            z_top = 0.08 + 0.12 * np.sqrt(1 - (x / 0.15) ** 2)
+            assert depth[i] == pytest.approx(z_top - z_ref, abs=2e-4), x
+    ratio = depth[60:181] / whole[60:181]
+    assert ratio.min() == pytest.approx(1 - d, abs=0.03)
+    i_min = int(np.argmin(ratio)) + 60
+    assert abs(depth[i_min + 90] / whole[i_min + 90] - 1) < 0.04
+    assert abs(depth[i_min - 90] / whole[i_min - 90] - 1) < 0.04
+    # the posterior half is untouched: the muscle's lowest point sits the whole fat above the couch
+    lab = np.zeros((1, 1, 200), np.uint8)
+    rasterise(lab, np.array([0.0, 0.0, 0.0005]), np.full(3, 0.001), sc.finalise(), rank_table(), sc.profile)
+    assert np.nonzero(lab[0, 0] == label("muscle"))[0].min() * 0.001 + 0.0005 == pytest.approx(fat, abs=1.1e-3)
+
+
+def test_profile_rejects_a_medial_fat_fraction_outside_0_1():
+    with pytest.raises(ValueError, match="medial_fat"):
+        Scene().set_profile([-0.1, 0.1], [0.15, 0.15], [0.12, 0.12], [0.08, 0.08], medial_fat=[0.0, 1.2])

@@ -6,6 +6,7 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -489,6 +490,9 @@ def test_cli_ctrl_c_leaves_no_report(tmp_path):
         capture_output=True,
         text=True,
         timeout=120,
+        # a shell without job control starts background jobs with SIGINT ignored, and Python then keeps it
+        # ignored (no KeyboardInterrupt): give the child the default disposition, as a terminal would
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     assert proc.returncode == 130, proc.stderr
     assert "interrupted: no report written" in proc.stderr
