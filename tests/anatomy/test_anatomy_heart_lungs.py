@@ -232,3 +232,23 @@ def test_ood_subjects_build_and_keep_the_rules():
         assert _space(b, a[0], a[1]) in (4, 5, 6), sid
         _, free = window_stats(b)
         assert free > 0.9, sid
+
+
+if __name__ == "__main__":  # the figures the README quotes: python tests/anatomy/test_anatomy_heart_lungs.py
+    rows = []
+    for sid in IDS:
+        b, p = _body(sid), draw_params(sid)
+        d, free = window_stats(b)
+        y = 0.5 * (_rib_y(b, 4, 0.028) + _rib_y(b, 5, 0.028))
+        ps, mcl = anterior_fat(b, 0.0, y), anterior_fat(b, _mcl(b), y)
+        slope = max(window_slope_deg(b, k) for k in (4, 5))
+        rows.append((p.sex, p.bmi, d, ps, mcl))
+        print(f"{sid:5d} {p.sex:6s} BMI {p.bmi:4.1f}  window {100 * d:.1f} cm, lung-free {free:.2f}  "
+              f"fat presternal {1000 * ps:4.1f} / MCL {1000 * mcl:4.1f} mm  skin slope {slope:4.1f}°")
+    for sex in ("male", "female"):
+        ps_ = [r[3] for r in rows if r[0] == sex]
+        mcl_ = [r[4] for r in rows if r[0] == sex]
+        print(f"{sex}: presternal fat {1000 * min(ps_):.1f}–{1000 * max(ps_):.1f} mm, "
+              f"MCL {1000 * min(mcl_):.1f}–{1000 * max(mcl_):.1f} mm")
+    bmis, depths = [r[1] for r in rows], [r[2] for r in rows]
+    print(f"window depth {100 * min(depths):.1f}–{100 * max(depths):.1f} cm over BMI {min(bmis):.1f}–{max(bmis):.1f}")
