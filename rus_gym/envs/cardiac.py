@@ -72,7 +72,8 @@ than ``contact_loss_s`` (0.5 s). Truncation: the end of the path(s) (and the reg
 exact ratios; :data:`rus_gym.pipeline.roi.ROI_PRESETS`), ``scan_speed``
 (m/s, default 0.01), ``f_ref`` (N, 5), ``max_tilt_step_deg`` (2), ``max_tilt_deg`` (15), ``max_depth_mm``
 (5), ``isc_gain`` (K of Eq. 15, 0.5: the paper gives no value; half of each correction per step keeps the
-iterative law from overshooting on speckle-driven jumps of a − b), reward weights ``w_quality, w_mu0, w_visibility,
+iterative law from overshooting on speckle-driven jumps of a − b), ``harmonic`` (True: the probe images in tissue
+harmonic mode, the adult-echo default; False: the fundamental, :func:`rus_gym.ultrasound.phased_probe`), reward weights ``w_quality, w_mu0, w_visibility,
 w_centring, w_force, w_action, w_jerk``, ``render_mode``, ``task_cache_size`` (subjects whose scene,
 simulator and plan are kept in memory per process, 8; about 110 MB each). Fixed choices: tissue damping
 ratio 0.1, admittance M_d = 1 kg, B_d = 250 N·s/m, K_d = 100 N/m (see the code comments for why), ISC dead
@@ -294,6 +295,7 @@ class CardiacEnv(RusEnv):
         max_tilt_deg: float = 15.0,
         max_depth_mm: float = 5.0,
         isc_gain: float = 0.5,
+        harmonic: bool = True,
         w_quality: float = 1.0,
         w_mu0: float = 0.0,
         w_visibility: float = 0.5,
@@ -319,6 +321,9 @@ class CardiacEnv(RusEnv):
         if not (np.isfinite(isc_gain) and isc_gain >= 0):
             raise ValueError(f"isc_gain={isc_gain!r}; allowed: a finite gain >= 0 (K of Tang Eq. 15)")
         self.isc_gain = float(isc_gain)
+        if not isinstance(harmonic, (bool, np.bool_)):
+            raise TypeError(f"harmonic={harmonic!r}; allowed: True or False")
+        self.harmonic = bool(harmonic)
         self.scan_speed = float(scan_speed)
         self.f_ref = float(f_ref)
         self._setup_probe_scan(max_tilt_step_deg, max_tilt_deg, max_depth_mm, FEATURES.space())
@@ -339,7 +344,7 @@ class CardiacEnv(RusEnv):
         # under a probe is far less viscous.
         scene = build_scene(subject.heightmap, robot="ur5", probe="phased", camera="eye_in_hand",
                             keypoints=subject.keypoints, tissue_damping_ratio=TISSUE_DAMPING_RATIO)
-        probe = phased_probe(out_size=128)
+        probe = phased_probe(out_size=128, harmonic=self.harmonic)
         sim = Simulator(subject.volumes_for("cardiac"), probe, seed=subject_seed(subject_id))
         # Ω between the skin-fat layer and the poor deep field (Tang 2.4.2): 4–12 cm of the 16 cm sector
         region = ObservationRegion.for_probe(probe, r_min=0.04, r_max=0.12, m=N_REGIONS, margin=np.deg2rad(2.0))

@@ -70,6 +70,9 @@ class ProbeGeometry:
         dynamic_receive: dynamic receive focusing with aperture growth (default) instead of one fixed focus.
         rx_f_number: receive F-number held constant with range until the full ``aperture`` is open; ``None``
             uses ``focus / aperture`` (the full aperture is then reached at the focus).
+        harmonic: tissue harmonic imaging — transmit at ``f0``, receive the second harmonic ``2 f0`` that the
+            tissue's nonlinearity generates along the beam (see :meth:`lateral_fwhm` and the simulator's
+            attenuation); the fundamental (``False``) receives at ``f0``.
     """
 
     kind: str
@@ -91,6 +94,7 @@ class ProbeGeometry:
     specular_gain: float = 12.0
     dynamic_receive: bool = True
     rx_f_number: float | None = None
+    harmonic: bool = False
     name: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
@@ -111,6 +115,11 @@ class ProbeGeometry:
         check_range("dynamic_range_db", self.dynamic_range_db, 1.0, 200.0, "dB")
         check_range("element_pitch", self.element_pitch, 1e-6, 0.05, "m")
         check_range("specular_gain", self.specular_gain, 0.0, 1e4)
+        if not isinstance(self.harmonic, (bool, np.bool_)):
+            raise TypeError(f"harmonic={self.harmonic!r}; allowed: True or False")
+        if self.harmonic and not self.dynamic_receive:
+            raise ValueError("harmonic=True needs dynamic_receive=True (the harmonic beam is modelled with "
+                             "dynamic receive focusing only)")
         if self.rx_f_number is not None:
             check_range("rx_f_number", self.rx_f_number, 0.1, 100.0)
         if self.kind != "linear":
@@ -124,6 +133,16 @@ class ProbeGeometry:
     def wavelength(self) -> float:
         """λ = c / f0 at the beamforming speed of sound (m)."""
         return SPEED_OF_SOUND / self.f0
+
+    @property
+    def receive_f0(self) -> float:
+        """Centre frequency of the received echo (Hz): ``2 f0`` in harmonic imaging, else ``f0``."""
+        return 2.0 * self.f0 if self.harmonic else self.f0
+
+    @property
+    def receive_wavelength(self) -> float:
+        """λ of the received echo, ``c / receive_f0`` (m)."""
+        return SPEED_OF_SOUND / self.receive_f0
 
     @property
     def dr(self) -> float:
@@ -210,10 +229,29 @@ class ProbeGeometry:
         waist, ``z_R = π w0² / (λ · 4 ln 2)``
         (FWHM ↔ 1/e² radius conversion); far from the focus this tends to the geometric cone
         ``≈ D |r − f| / f``.
+
+        Harmonic imaging (``harmonic=True``, dynamic receive): the second harmonic is generated in
+        proportion to the square of the transmitted pressure, so its transmit beam is the fundamental's
+        Gaussian beam squared — ``√2`` narrower, ``w_tx(r) / √2`` with ``w_tx`` the fixed-focus width above —
+        and it is received at ``2 f0``, ``w_rx(r) = (λ/2) · max(F#_rx, r / aperture)``. The pulse-echo
+        amplitude PSF is their product, a Gaussian of FWHM ``(1/w_rx² + 2/w_tx²)^(−1/2)`` (Szabo, *Diagnostic
+        Ultrasound Imaging*, 2nd ed. 2014, the chapter on nonlinear acoustics and imaging: the narrower
+        harmonic beam and its lower side lobes are why adult echocardiography images in harmonic mode by
+        default). The fundamental's dynamic-receive width keeps
+        the receive term alone, as the three linear and convex envs were built and trained on; the transmit
+        term would narrow it by ≤ 5 % at 12–16 cm on the cardiac probe.
         """
         ra = np.asarray(r, dtype=np.float64)
         if self.dynamic_receive:
-            return np.asarray(self.wavelength * np.maximum(self.receive_f_number, ra / self.aperture))
+            w_rx = self.receive_wavelength * np.maximum(self.receive_f_number, ra / self.aperture)
+            if not self.harmonic:
+                return np.asarray(w_rx)
+            w_tx = self._fixed_focus_fwhm(ra)
+            return np.asarray(1.0 / np.sqrt(1.0 / w_rx**2 + 2.0 / w_tx**2))
+        return self._fixed_focus_fwhm(ra)
+
+    def _fixed_focus_fwhm(self, ra: FloatArray) -> FloatArray:
+        """FWHM of the fixed-focus Gaussian beam at ``f0`` (m); see :meth:`lateral_fwhm`."""
         w0 = self.wavelength * self.f_number
         z_r = np.pi * w0**2 / (self.wavelength * 4 * np.log(2))
         return np.asarray(w0 * np.sqrt(1.0 + ((ra - self.focus) / z_r) ** 2))
@@ -356,10 +394,15 @@ def convex_probe(**overrides: Any) -> ProbeGeometry:
 
 
 def phased_probe(**overrides: Any) -> ProbeGeometry:
-    """Cardiac phased array (Tang et al.'s sector window): 2.5 MHz, 90°, 16 cm, 20 mm aperture, focus 8 cm;
-    TGC 3 dB/cm (≈ 2 · 0.6 dB/cm/MHz · 2.5 MHz). Dynamic receive at F#_rx = 2 (a typical receive F-number
-    of cardiac scanners, Szabo 2014 §7.4): the full 20 mm aperture is open from 4 cm, so the lateral FWHM is
-    1.2 mm to 4 cm and λ·r/D beyond (3.7 mm at 12 cm, 4.9 mm at 16 cm)."""
+    """Cardiac phased array (Tang et al.'s sector window): 2.5 MHz, 90°, 16 cm, 20 mm aperture, focus 8 cm.
+
+    Tissue harmonic imaging by default (``harmonic=True``: transmit 2.5 MHz, receive 5 MHz), the default mode of
+    adult transthoracic echocardiography; ``harmonic=False`` is the fundamental. Dynamic receive at F#_rx = 2
+    (a typical receive F-number of cardiac scanners, Szabo 2014 §7.4): the full 20 mm aperture is open from
+    4 cm. Lateral FWHM (:meth:`ProbeGeometry.lateral_fwhm`): harmonic 1.0 mm at 8 cm, 1.8 / 2.1 / 2.4 mm at
+    12 / 14 / 16 cm; fundamental 1.2 mm to 4 cm and λ·r/D beyond (3.7 mm at 12 cm, 4.9 mm at 16 cm).
+    TGC ``0.6 dB/cm/MHz · (f_tx + f_rx)``: 4.5 dB/cm harmonic, 3 dB/cm fundamental (unless ``tgc`` is given).
+    """
     kw: dict[str, Any] = dict(
         kind="phased",
         n_lines=128,
@@ -371,12 +414,15 @@ def phased_probe(**overrides: Any) -> ProbeGeometry:
         aperture=0.02,
         focus=0.08,
         element_pitch=0.02 / 64,
-        tgc=3.0,
         gain=-6.0,
         rx_f_number=2.0,
+        harmonic=True,
         name="phased",
     )
     kw.update(overrides)
+    if "tgc" not in overrides:
+        # Soft tissue's 0.6 dB/cm/MHz, down at f0 and back at f_rx: 4.5 dB/cm harmonic, 3 dB/cm fundamental.
+        kw["tgc"] = 0.6 * (3.0 if kw["harmonic"] else 2.0) * kw["f0"] / 1e6
     return ProbeGeometry(**kw)
 
 

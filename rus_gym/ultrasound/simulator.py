@@ -4,7 +4,10 @@ Model (per scanline of the :class:`~rus_gym.ultrasound.probes.ProbeGeometry`, ma
 label volumes in the body frame; see ``shared/DESIGN.md``, "Ultrasound simulator"):
 
 1. **Attenuation.** The two-way intensity decays as ``10^(−2 α f0 d / 10)`` (α in dB/cm/MHz of the tissue at
-   each sample, f0 in MHz, d in cm), i.e. by ``exp(−2 α f0 ln10/10 · dr)`` per step.
+   each sample, f0 in MHz, d in cm), i.e. by ``exp(−2 α f0 ln10/10 · dr)`` per step. In tissue harmonic
+   imaging (``probe.harmonic``) the pulse goes down at f0 and its second harmonic comes back at 2 f0:
+   ``10^(−3 α f0 d / 10)``. The harmonic's build-up over the first centimetres (the source of its lower
+   near-field clutter) is not modelled; the simulator makes no clutter for it to remove.
 2. **Specular reflection and transmission** at each label change, with the incidence angle θ between the beam
    and the label-volume gradient: ``R = ((Z₂ cos θ − Z₁)/(Z₂ cos θ + Z₁))²`` (DESIGN.md); the returned
    specular amplitude is ``G_s · sqrt(I R) · |cos θ|^p`` (``G_s`` = ``probe.specular_gain``, ``p`` =
@@ -263,9 +266,10 @@ class Simulator:
 
     def _build_tissue_arrays(self) -> None:
         tt = self.tissues
-        f_mhz = self.probe.f0 / 1e6
-        # Two-way intensity attenuation per metre: 2 · α[dB/cm/MHz] · f[MHz] · 100 cm/m · ln10/10.
-        self._att_np = 2.0 * tt.attenuation_db_cm_mhz * f_mhz * 100.0 * np.log(10.0) / 10.0
+        # Two-way intensity attenuation per metre: α[dB/cm/MHz] · (f_tx + f_rx)[MHz] · 100 cm/m · ln10/10 —
+        # 2 α f0 for the fundamental; harmonic imaging goes down at f0 and comes back at 2 f0.
+        f_sum = (self.probe.f0 + self.probe.receive_f0) / 1e6
+        self._att_np = tt.attenuation_db_cm_mhz * f_sum * 100.0 * np.log(10.0) / 10.0
         self._amp_step = np.exp(-self._att_np * self.probe.dr / 2.0)
         self._imped = np.ascontiguousarray(tt.impedance, dtype=np.float64)
         # A texel scatters where its uniform value u ∈ {0..255} exceeds 255 μ0 (μ0 = 0: every texel).

@@ -8,7 +8,7 @@ from numpy.typing import NDArray
 
 from rus_gym.anatomy.tissues import label
 from rus_gym.anatomy.volume import LabelVolume
-from rus_gym.ultrasound import Simulator, linear_probe, phased_probe
+from rus_gym.ultrasound import ProbeGeometry, Simulator, linear_probe, phased_probe
 from rus_gym.ultrasound import phantoms as ph
 
 
@@ -67,21 +67,32 @@ def _acov_fwhm(img: NDArray[np.uint8], mask: NDArray[np.bool_], axis: int) -> fl
     return float(2 * (k - 1 + (v[k - 1] - 0.5) / (v[k - 1] - v[k])))
 
 
-def test_deep_speckle_is_not_striped_along_range_arcs() -> None:
-    """Dynamic receive focusing keeps the lateral PSF at λ·r/D (4.3 mm at 14 cm instead of 9–18 mm) and
-    the range anti-aliasing gives the 0.6 mm pulse a pixel's grain. At 12–16 cm the lateral speckle size
-    measures ≈ 1.55 times the axial one (2.7 vs 1.75 px); the issue's target is 1.5, so this guards ≤ 1.6."""
-    p = phased_probe()
-    assert p.lateral_fwhm(0.14) < 5e-3
+def _deep_speckle_ratio(p: ProbeGeometry) -> tuple[float, float]:
+    """Lateral and axial speckle size (pixels) at 12–16 cm on soft tissue, over 6 elevation offsets."""
     sim = Simulator(ph.block("soft_tissue", width=0.4, depth=0.2, spacing=1e-3), p, seed=0)
     rows, cols = np.meshgrid(np.arange(p.out_size), np.arange(p.out_size), indexing="ij")
     x, z = p.pixel_to_probe(rows, cols)
     r = np.hypot(x, z)
     mask = sim.fov & (r > 0.12) & (r < 0.16)
     imgs = [sim.render(ph.looking_down(0.0, 1e-3 * k, 0.0)).bmode for k in range(6)]
-    lat = np.mean([_acov_fwhm(i, mask, 1) for i in imgs])
-    ax = np.mean([_acov_fwhm(i, mask, 0) for i in imgs])
-    assert lat / ax <= 1.6, (lat, ax)
+    lat = float(np.mean([_acov_fwhm(i, mask, 1) for i in imgs]))
+    ax = float(np.mean([_acov_fwhm(i, mask, 0) for i in imgs]))
+    return lat, ax
+
+
+def test_deep_speckle_is_not_striped_along_range_arcs() -> None:
+    """The cardiac probe images in tissue harmonic mode: the harmonic's transmit beam (the fundamental's
+    squared) times the dynamic receive beam at 2 f0 gives 2.1 mm at 14 cm (9–18 mm with one fixed focus), and
+    the range anti-aliasing gives the 0.6 mm pulse a pixel's grain. At 12–16 cm the lateral speckle size
+    measures ≈ 0.93 times the axial one (issue #14: ≤ 1.5). The fundamental's receive-only beam, λ·r/D =
+    4.3 mm at 14 cm, measures 1.55 — the mode is what meets the bar."""
+    p = phased_probe()
+    assert p.harmonic and p.lateral_fwhm(0.14) < 2.5e-3
+    lat, ax = _deep_speckle_ratio(p)
+    assert lat / ax <= 1.5, (lat, ax)
+    lat_f, ax_f = _deep_speckle_ratio(phased_probe(harmonic=False))
+    assert 1.3 < lat_f / ax_f <= 1.6, (lat_f, ax_f)  # fundamental: no longer striped, but coarser laterally
+    assert lat < lat_f
 
 
 def test_pleura_is_bright_with_a_lines_at_multiples_of_its_depth() -> None:
@@ -114,13 +125,15 @@ def test_pleura_is_bright_with_a_lines_at_multiples_of_its_depth() -> None:
 
 def test_visible_means_echo_above_noise_after_tgc_not_shadowed() -> None:
     p = phased_probe()
-    # Heart-like tissue at 12 cm behind 12 cm of soft tissue: −45 dB of two-way loss, which TGC restores.
+    # Heart-like tissue at 12 cm behind 12 cm of soft tissue: −68 dB of two-way loss in harmonic mode (down at
+    # 2.5 MHz, back at 5), which TGC restores. Past 15 cm at the sector's edges its echo nears the receiver
+    # noise (harmonic imaging penetrates less than the fundamental), so the test stops at 14.5 cm.
     sim = Simulator(_layers([("soft_tissue", 0.0), ("myocardium", 0.12)]), p, seed=0)
     f = sim.render(ph.looking_down())
     rows, cols = np.meshgrid(np.arange(p.out_size), np.arange(p.out_size), indexing="ij")
     x, z = p.pixel_to_probe(rows, cols)
     r = np.hypot(x, z)
-    heart = sim.fov & (f.labels == label("myocardium")) & (r < 0.155)
+    heart = sim.fov & (f.labels == label("myocardium")) & (r < 0.145)
     assert heart.sum() > 100 and f.visible[heart].all()
     assert f.bmode[heart].mean() > 60  # and it does show
     # The old criterion (two-way intensity ≥ −40 dB) called it shadowed.

@@ -47,9 +47,11 @@ def test_fully_developed_speckle_is_rayleigh() -> None:
     assert abs(e.mean() / e.std() - 1.91) <= 0.15
 
 
-def test_mean_intensity_follows_two_way_attenuation() -> None:
+@pytest.mark.parametrize("harmonic", [False, True])
+def test_mean_intensity_follows_two_way_attenuation(harmonic: bool) -> None:
+    """Fundamental: ``10^(−2 α f0 d / 10)``; harmonic imaging, down at f0 and back at 2 f0: ``10^(−3 α f0 d / 10)``."""
     v = ph.block("liver", width=0.06, depth=0.08, length=0.04)
-    p = linear_probe(f0=3e6, depth=0.06, tgc=0.0, focus=0.03)
+    p = linear_probe(f0=3e6, depth=0.06, tgc=0.0, focus=0.03, harmonic=harmonic)
     sim = Simulator(v, p, seed=2, noise_db=-120.0)
     inten = np.zeros(p.n_samples)
     for k in range(24):
@@ -57,12 +59,29 @@ def test_mean_intensity_follows_two_way_attenuation() -> None:
         assert f.envelope is not None
         inten += (f.envelope[10:-10].astype(float) ** 2).mean(axis=0)
     alpha = tissue_table().by_name["liver"].attenuation_db_cm_mhz
-    theory = 10.0 ** (-2 * alpha * 3.0 * p.ranges * 100 / 10)  # 10^(−2 α f d / 10)
+    theory = 10.0 ** (-(3 if harmonic else 2) * alpha * 3.0 * p.ranges * 100 / 10)  # 10^(−(f_tx + f_rx) α d / 10)
     bins = np.arange(8, 248, 30)
     ratio = np.array([inten[b : b + 30].mean() / theory[b : b + 30].mean() for b in bins])
     ratio /= ratio.mean()
-    # The intensity falls by 2·0.7·3·5.8 ≈ 24 dB over these bins; each must sit within 5% of theory.
+    # The intensity falls by 2·0.7·3·5.8 ≈ 24 dB (harmonic 37 dB) over these bins; each within 5% of theory.
     assert np.all(np.abs(ratio - 1.0) <= 0.05), ratio
+
+
+def test_harmonic_beam_is_the_product_of_the_squared_transmit_beam_and_the_2f0_receive_beam() -> None:
+    h, f = phased_probe(), phased_probe(harmonic=False)
+    assert h.harmonic and h.receive_f0 == 2 * h.f0 and h.tgc == pytest.approx(4.5) and f.tgc == pytest.approx(3.0)
+    r = np.array([0.02, 0.06, 0.08, 0.12, 0.16])
+    w0 = h.wavelength * h.f_number
+    z_r = np.pi * w0**2 / (h.wavelength * 4 * np.log(2))
+    w_tx = w0 * np.sqrt(1 + ((r - h.focus) / z_r) ** 2)
+    w_rx = h.wavelength / 2 * np.maximum(2.0, r / h.aperture)
+    np.testing.assert_allclose(h.lateral_fwhm(r), (w_rx**-2 + 2 * w_tx**-2) ** -0.5, rtol=1e-12)
+    assert np.all(h.lateral_fwhm(r) < 0.6 * f.lateral_fwhm(r))
+    assert h.lateral_fwhm(0.08) == pytest.approx((2 / w0**2 + 1 / (h.wavelength * 2.0) ** 2) ** -0.5)
+    with pytest.raises(ValueError, match="dynamic_receive"):
+        phased_probe(dynamic_receive=False)
+    with pytest.raises(TypeError, match="harmonic"):
+        phased_probe(harmonic="yes")
 
 
 def test_bone_plate_casts_shadow() -> None:
