@@ -8,7 +8,7 @@ from numpy.typing import NDArray
 
 from rus_gym.anatomy.tissues import label
 from rus_gym.anatomy.volume import LabelVolume
-from rus_gym.ultrasound import ProbeGeometry, Simulator, linear_probe, phased_probe
+from rus_gym.ultrasound import Frame, ProbeGeometry, Simulator, linear_probe, phased_probe
 from rus_gym.ultrasound import phantoms as ph
 
 
@@ -41,12 +41,20 @@ def _layers(
     return LabelVolume(lab, np.full(3, sp), org)
 
 
-def test_grey_ordering_blood_cartilage_myocardium_pericardium() -> None:
-    names = ["blood", "cartilage", "myocardium", "pericardium"]
+GREY_TISSUES = ["blood", "cartilage", "myocardium", "pericardium"]
+
+
+def _grey_means() -> list[float]:
+    """Mean grey of :data:`GREY_TISSUES` side by side on a 2.5 MHz phantom."""
     p = linear_probe(f0=2.5e6, depth=0.06, width=0.08, tgc=3.0, focus=0.03, aperture=0.02)
-    sim = Simulator(_columns(names), p, seed=0)
+    sim = Simulator(_columns(GREY_TISSUES), p, seed=0)
     f = sim.render(ph.looking_down())
-    grey = [float(f.bmode[(f.labels == label(nm)) & sim.fov].mean()) for nm in names]
+    return [float(f.bmode[(f.labels == label(nm)) & sim.fov].mean()) for nm in GREY_TISSUES]
+
+
+def test_grey_ordering_blood_cartilage_myocardium_pericardium() -> None:
+    names = GREY_TISSUES
+    grey = _grey_means()
     assert grey[0] < grey[1] < grey[2] < grey[3], dict(zip(names, grey))
     assert grey[3] - grey[2] > 30 and grey[2] - grey[0] > 60  # distinct greys, not one
 
@@ -95,21 +103,27 @@ def test_deep_speckle_is_not_striped_along_range_arcs() -> None:
     assert lat < lat_f
 
 
-def test_pleura_is_bright_with_a_lines_at_multiples_of_its_depth() -> None:
-    d = 0.02
+def _pleura_profile(d: float = 0.02) -> tuple[ProbeGeometry, Frame, NDArray[np.float64], int, list[int]]:
+    """Cardiac probe over soft tissue on lung at ``d``: probe, frame, mean envelope by range, the brightest
+    sample (the pleural line) and the local maxima near twice and three times its range (A-lines)."""
     p = phased_probe()
     sim = Simulator(_layers([("soft_tissue", 0.0), ("lung", d)]), p, seed=0, noise_db=-120.0)
     f = sim.render(ph.looking_down(), with_envelope=True)
     assert f.envelope is not None
-    e = f.envelope[40:-40].astype(float)
-    prof = e.mean(axis=0)
+    prof = f.envelope[40:-40].astype(float).mean(axis=0)
     s_p = int(np.argmax(prof))
-    assert abs(p.ranges[s_p] - d) <= 2 * p.dr  # the pleural line is the brightest echo
-    # A-lines: local maxima inside the lung at integer multiples of the pleura's depth, decaying.
     peaks = []
     for k in (2, 3):
         lo, hi = int(k * s_p - 4), int(k * s_p + 5)
         peaks.append(lo + int(np.argmax(prof[lo:hi])))
+    return p, f, prof, s_p, peaks
+
+
+def test_pleura_is_bright_with_a_lines_at_multiples_of_its_depth() -> None:
+    d = 0.02
+    p, f, prof, s_p, peaks = _pleura_profile(d)
+    assert abs(p.ranges[s_p] - d) <= 2 * p.dr  # the pleural line is the brightest echo
+    # A-lines: local maxima inside the lung at integer multiples of the pleura's depth, decaying.
     spacing = np.diff([s_p, *peaks])
     assert np.all(np.abs(spacing - (s_p + 0.5)) <= 2), (s_p, peaks)
     amp = [prof[s_p], *(prof[q] for q in peaks)]
@@ -152,3 +166,16 @@ def test_visible_means_echo_above_noise_after_tgc_not_shadowed() -> None:
     # An uncoupled probe sees nothing.
     u = sim.render(ph.looking_down(), coupling=np.zeros(p.n_lines))
     assert not u.visible.any()
+
+
+if __name__ == "__main__":  # the figures the README quotes: python tests/ultrasound/test_ultrasound_echo.py
+    print("grey", dict(zip(GREY_TISSUES, (round(g) for g in _grey_means()))))
+    pp, _, _, sp_, pk = _pleura_profile()
+    print(f"pleura at sample {sp_} ({pp.ranges[sp_] * 100:.2f} cm), A-lines at {pk}: spacing "
+          f"{np.diff([sp_, *pk]).tolist()} samples for {sp_ + 0.5}")
+    for harm in (True, False):
+        q = phased_probe(harmonic=harm)
+        fw = ", ".join(f"{q.lateral_fwhm(r) * 1e3:.1f}" for r in (0.08, 0.12, 0.14, 0.16))
+        la, ax_ = _deep_speckle_ratio(q)
+        print(f"{'harmonic' if harm else 'fundamental'}: lateral FWHM at 8/12/14/16 cm {fw} mm; speckle at "
+              f"12-16 cm lateral {la:.2f} px, axial {ax_:.2f} px, ratio {la / ax_:.2f}")
