@@ -72,12 +72,12 @@ than ``contact_loss_s`` (0.5 s). Truncation: the end of the path(s) (and the reg
 exact ratios; :data:`rus_gym.pipeline.roi.ROI_PRESETS`), ``scan_speed``
 (m/s, default 0.01), ``f_ref`` (N, 5), ``max_tilt_step_deg`` (2), ``max_tilt_deg`` (15), ``max_depth_mm``
 (5), ``isc_gain`` (K of Eq. 15, 0.5: the paper gives no value; half of each correction per step keeps the
-iterative law from overshooting on speckle-driven jumps of a − b), ``harmonic`` (True: the probe images in tissue
-harmonic mode, the adult-echo default; False: the fundamental, :func:`rus_gym.ultrasound.phased_probe`), reward weights ``w_quality, w_mu0, w_visibility,
-w_centring, w_force, w_action, w_jerk``, ``render_mode``, ``task_cache_size`` (subjects whose scene,
-simulator and plan are kept in memory per process, 8; about 110 MB each). Fixed choices: tissue damping
-ratio 0.1, admittance M_d = 1 kg, B_d = 250 N·s/m, K_d = 100 N/m (see the code comments for why), ISC dead
-band |a − b| ≤ 1.
+iterative law from overshooting on speckle-driven jumps of a − b), ``harmonic`` (True: the probe images in
+tissue harmonic mode, the adult-echo default; False: the fundamental; :func:`rus_gym.ultrasound.phased_probe`),
+reward weights ``w_quality, w_mu0, w_visibility, w_centring, w_force, w_action, w_jerk``, ``render_mode``,
+``task_cache_size`` (subjects whose scene, simulator and plan are kept in memory per process, 8; about 110 MB
+each). Fixed choices: tissue damping ratio 0.1, admittance M_d = 1 kg, B_d = 250 N·s/m, K_d = 100 N/m (see the
+code comments for why), ISC dead band |a − b| ≤ 1.
 
 ## Signals and baselines
 ``CardiacEnv.signals`` declares the ``info`` scalars (unit, which way is better), ``CardiacEnv.key_metrics`` the

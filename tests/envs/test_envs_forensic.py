@@ -242,32 +242,34 @@ def test_the_scripted_fan_sweep_fans_between_its_limits_and_covers_more_than_mor
     from policies.registry import resolve_policy
 
     env = ForensicEnv(subjects=[subject_ids("test")[1]], targets=(TARGET,), obs_mode="dict")
-    _, law_infos, _, _ = _run(env, "moruss")
-    policy = resolve_policy("scripted:fan_sweep", env, "RusForensic-v0")
-    obs, _ = env.reset(seed=0)
-    tilts, infos, done = [], [], False
-    while not done:
-        action, _ = policy.predict(obs)
-        obs, _, term, trunc, info = env.step(action)
-        infos.append(info)
-        if info["on_line"]:
-            tilts.append(np.rad2deg(env._cmd.tilt_out))
-        done = term or trunc
-    assert not term
-    tilts = np.array(tilts)
-    limit = np.rad2deg(env.max_tilt) * policy.limit
-    assert tilts.max() == pytest.approx(limit, abs=0.6) and tilts.min() == pytest.approx(-limit, abs=0.6)
-    steps = np.sign(np.diff(tilts))
-    steps = steps[steps != 0]
-    assert np.sum(steps[1:] != steps[:-1]) >= 6  # it sweeps back and forth, not once to a limit
-    gain = infos[-1]["final_coverage"] - law_infos[-1]["final_coverage"]
-    assert gain > 0.10  # 22 points here (1101, 0.36 → 0.59)
+    try:
+        _, law_infos, _, _ = _run(env, "moruss")
+        policy = resolve_policy("scripted:fan_sweep", env, "RusForensic-v0")
+        obs, _ = env.reset(seed=0)
+        tilts, infos, done = [], [], False
+        while not done:
+            action, _ = policy.predict(obs)
+            obs, _, term, trunc, info = env.step(action)
+            infos.append(info)
+            if info["on_line"]:
+                tilts.append(np.rad2deg(env._cmd.tilt_out))
+            done = term or trunc
+        assert not term
+        tilts = np.array(tilts)
+        limit = np.rad2deg(env.max_tilt) * policy.limit
+        assert tilts.max() == pytest.approx(limit, abs=0.6) and tilts.min() == pytest.approx(-limit, abs=0.6)
+        steps = np.sign(np.diff(tilts))
+        steps = steps[steps != 0]
+        assert np.sum(steps[1:] != steps[:-1]) >= 6  # it sweeps back and forth, not once to a limit
+        gain = infos[-1]["final_coverage"] - law_infos[-1]["final_coverage"]
+        assert gain > 0.10  # 22 points here (1101, 0.36 → 0.59)
 
-    def rmse(run):  # the force RMSE eval.compare reports (force_error: f − f_target on the lines, 0 on a lift)
-        return episode_metrics([0.0] * len(run), run, False, True)["force_rmse"]
+        def rmse(run):  # the force RMSE eval.compare reports (force_error: f − f_target on the lines, 0 on a lift)
+            return episode_metrics([0.0] * len(run), run, False, True)["force_rmse"]
 
-    assert rmse(infos) < rmse(law_infos)
-    env.close()
+        assert rmse(infos) < rmse(law_infos)
+    finally:
+        env.close()
 
 
 def test_the_fan_sweeps_force_guard_tilts_back_toward_upright_above_guard_n(moruss):

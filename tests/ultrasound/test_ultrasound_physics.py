@@ -49,7 +49,8 @@ def test_fully_developed_speckle_is_rayleigh() -> None:
 
 @pytest.mark.parametrize("harmonic", [False, True])
 def test_mean_intensity_follows_two_way_attenuation(harmonic: bool) -> None:
-    """Fundamental: ``10^(−2 α f0 d / 10)``; harmonic imaging, down at f0 and back at 2 f0: ``10^(−3 α f0 d / 10)``."""
+    """Fundamental: ``10^(−2 α f0 d / 10)``; harmonic imaging, down at f0 and back at 2 f0:
+    ``10^(−3 α f0 d / 10)``."""
     v = ph.block("liver", width=0.06, depth=0.08, length=0.04)
     p = linear_probe(f0=3e6, depth=0.06, tgc=0.0, focus=0.03, harmonic=harmonic)
     sim = Simulator(v, p, seed=2, noise_db=-120.0)
