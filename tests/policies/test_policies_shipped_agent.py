@@ -29,19 +29,19 @@ def test_shipped_agent_loads_and_scans_the_current_env(evaluation) -> None:  # t
     assert summary["terminated"]["mean"] == 0.0
     assert summary["force_rmse"]["mean"] < 2.0
     assert summary["mean_heart_area"]["mean"] > 0.05  # it looks at the heart
-    assert summary["force_rmse"]["mean"] <= law["force_rmse"]["mean"]  # 0.616 vs 0.622 N
-    assert summary["mean_heart_area"]["mean"] > law["mean_heart_area"]["mean"]  # 0.231 vs 0.225
+    assert summary["force_rmse"]["mean"] <= law["force_rmse"]["mean"]  # 0.622 vs 0.633 N
+    assert summary["mean_heart_area"]["mean"] > law["mean_heart_area"]["mean"]  # 0.236 vs 0.227
 
 
 @pytest.mark.xfail(
     strict=False,
-    reason="issue #14: on anatomy-8 the law sees 24 % more of the heart and the retrained agent gains +14 % on the "
-    "20 test subjects (+3 % on these three, 1101 −9 %)",
+    reason="issue #14: on anatomy-8 the law sees 28 % more of the heart and the retrained agent (harmonic probe) "
+    "gains +12 % on the 20 test subjects (+4 % on these three, 1101 −17 %)",
 )
 def test_shipped_agent_sees_20_percent_more_heart_than_isc_admittance(evaluation) -> None:  # type: ignore[no-untyped-def]
     """Issue #14's bar, on the three demo subjects: visible heart area ≥ +20 % of isc_admittance's with the paired
-    difference's 95 % CI above zero, force RMSE no worse, and μ0 within 0.01 of the law's. Measured on anatomy-8:
-    +3 % [−0.016, +0.020], −0.006 N, μ0 −0.001 (the agent of anatomy-7 met it here, +25 %)."""
+    difference's 95 % CI above zero, force RMSE no worse, and μ0 within 0.01 of the law's. Measured on anatomy-8 with the
+    harmonic probe: +4 % [−0.032, +0.042], −0.01 N, μ0 −0.010 (the agent of anatomy-7 met it here, +25 %)."""
     summary = evaluation.results["summary"]
     comp = {c["metric"]: c for c in evaluation.results["comparisons"] if c["policy"] == "zoo:ppo"}
     base = summary["isc_admittance"]["mean_heart_area"]["mean"]
