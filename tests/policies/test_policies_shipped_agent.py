@@ -40,8 +40,9 @@ def test_shipped_agent_loads_and_scans_the_current_env(evaluation) -> None:  # t
 )
 def test_shipped_agent_sees_20_percent_more_heart_than_isc_admittance(evaluation) -> None:  # type: ignore[no-untyped-def]
     """Issue #14's bar, on the three demo subjects: visible heart area ≥ +20 % of isc_admittance's with the paired
-    difference's 95 % CI above zero, force RMSE no worse, and μ0 within 0.01 of the law's. Measured on anatomy-8 with the
-    harmonic probe: +4 % [−0.032, +0.042], −0.01 N, μ0 −0.010 (the agent of anatomy-7 met it here, +25 %)."""
+    difference's 95 % CI above zero, force RMSE no worse, and μ0 within 0.01 of the law's. Measured on anatomy-8
+    with the harmonic probe: +4 % [−0.032, +0.042], −0.01 N, μ0 −0.010 (the agent of anatomy-7 met it here,
+    +25 %)."""
     summary = evaluation.results["summary"]
     comp = {c["metric"]: c for c in evaluation.results["comparisons"] if c["policy"] == "zoo:ppo"}
     base = summary["isc_admittance"]["mean_heart_area"]["mean"]
