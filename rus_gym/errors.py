@@ -10,6 +10,8 @@ import difflib
 from collections.abc import Iterable
 from typing import Any
 
+import numpy as np
+
 
 class RusGymError(Exception):
     """Base class of rus_gym's own exceptions."""
@@ -70,3 +72,10 @@ def check_range(argument: str, value: float, lo: float, hi: float, unit: str = "
         u = f" {unit}" if unit else ""
         raise ValueError(f"{argument}={value!r} is out of range; allowed: [{lo}, {hi}]{u}")
     return v
+
+
+def check_bool(argument: str, value: Any) -> bool:
+    """Return ``value`` as a ``bool`` if it is one (Python or NumPy), else raise ``TypeError`` naming it."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{argument}={value!r}; allowed: True or False")
+    return bool(value)

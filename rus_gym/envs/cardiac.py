@@ -111,7 +111,7 @@ from rus_gym.envs.features import Feature, FeatureTable
 from rus_gym.envs.render import Label, Trace, composite_frame
 from rus_gym.envs.scan import PathFollower, ProbeCommand, bearing, place_probe
 from rus_gym.envs.sensing import ProbeReading
-from rus_gym.errors import check_choice
+from rus_gym.errors import check_bool, check_choice
 from rus_gym.geometry import apply, invert
 
 N_REGIONS = 24
@@ -321,9 +321,7 @@ class CardiacEnv(RusEnv):
         if not (np.isfinite(isc_gain) and isc_gain >= 0):
             raise ValueError(f"isc_gain={isc_gain!r}; allowed: a finite gain >= 0 (K of Tang Eq. 15)")
         self.isc_gain = float(isc_gain)
-        if not isinstance(harmonic, (bool, np.bool_)):
-            raise TypeError(f"harmonic={harmonic!r}; allowed: True or False")
-        self.harmonic = bool(harmonic)
+        self.harmonic = check_bool("harmonic", harmonic)
         self.scan_speed = float(scan_speed)
         self.f_ref = float(f_ref)
         self._setup_probe_scan(max_tilt_step_deg, max_tilt_deg, max_depth_mm, FEATURES.space())

@@ -33,7 +33,7 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from rus_gym.errors import UnknownNameError, check_choice, check_range
+from rus_gym.errors import UnknownNameError, check_bool, check_choice, check_range
 
 __all__ = ["PROBES", "ProbeGeometry", "convex_probe", "linear_probe", "make_probe", "phased_probe"]
 
@@ -115,8 +115,7 @@ class ProbeGeometry:
         check_range("dynamic_range_db", self.dynamic_range_db, 1.0, 200.0, "dB")
         check_range("element_pitch", self.element_pitch, 1e-6, 0.05, "m")
         check_range("specular_gain", self.specular_gain, 0.0, 1e4)
-        if not isinstance(self.harmonic, (bool, np.bool_)):
-            raise TypeError(f"harmonic={self.harmonic!r}; allowed: True or False")
+        check_bool("harmonic", self.harmonic)
         if self.harmonic and not self.dynamic_receive:
             raise ValueError("harmonic=True needs dynamic_receive=True (the harmonic beam is modelled with "
                              "dynamic receive focusing only)")

@@ -67,7 +67,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rus_gym.anatomy.tissues import SKELETAL_MUSCLES, TissueTable, tissue_table
 from rus_gym.anatomy.volume import HeightMap, LabelVolume
-from rus_gym.errors import check_range
+from rus_gym.errors import check_bool, check_range
 from rus_gym.geometry import apply, as_transform
 from rus_gym.ultrasound import _kernels
 from rus_gym.ultrasound.probes import ProbeGeometry
@@ -196,9 +196,7 @@ class Simulator:
         self.visibility_db = (
             None if visibility_db is None else check_range("visibility_db", visibility_db, -200.0, 0.0, "dB")
         )
-        if not isinstance(fascia, (bool, np.bool_)):
-            raise TypeError(f"fascia={fascia!r}; allowed: True or False")
-        self.fascia = bool(fascia)
+        self.fascia = check_bool("fascia", fascia)
         lam = probe.wavelength
         tex = (
             float(np.clip(probe.dr, lam / 4, 1e-3))
