@@ -31,6 +31,10 @@ class UnknownNameError(RusGymError, KeyError):
     def __str__(self) -> str:  # KeyError would repr() the message
         return str(self.args[0])
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # rebuilt from its arguments, so that it crosses a process pool or a Ray task whole
+        return (type(self), (self.argument, self.value, self.allowed))
+
 
 class CorruptFileError(RusGymError, ValueError):
     """A file (cache entry, model, video, label map) that exists but cannot be read as what it claims."""
@@ -51,6 +55,10 @@ class SubjectSetupError(RusGymError, RuntimeError):
         self.subject = subject
         self.cause = cause
         super().__init__(f"subject {subject} cannot be set up: {type(cause).__name__}: {cause}")
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # rebuilt from (subject, cause), so that it crosses a process pool or a Ray task whole
+        return (type(self), (self.subject, self.cause))
 
 
 class SubjectSkippedWarning(UserWarning):

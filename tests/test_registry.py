@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import pickle
 import re
 
 import gymnasium as gym
 import pytest
 
 import rus_gym
-from rus_gym.errors import UnknownNameError, check_choice
+from rus_gym.errors import SubjectSetupError, UnknownNameError, check_choice
 
 IDS = [spec["id"] for spec in rus_gym.ENVIRONMENTS]
 
@@ -37,6 +38,17 @@ def test_unknown_name_suggests_closest():
         check_choice("env_id", "RusCardaic-v0", ["RusCardiac-v0", "RusMuscle-v0"])
     assert "Allowed: RusCardiac-v0, RusMuscle-v0" in str(e.value)
     assert isinstance(e.value, KeyError)
+
+
+def test_errors_cross_a_process_boundary_whole():
+    """A worker's error reaches the parent (process pool, Ray) with its message and fields, not as a TypeError
+    raised while unpickling it."""
+    e = pickle.loads(pickle.dumps(UnknownNameError("policy", "nope", ["zoo:ppo", "random"])))
+    assert isinstance(e, KeyError) and e.value == "nope" and e.allowed == ["random", "zoo:ppo"]
+    assert str(e) == str(UnknownNameError("policy", "nope", ["zoo:ppo", "random"]))
+    s = pickle.loads(pickle.dumps(SubjectSetupError(1100, ValueError("no keypoints"))))
+    assert isinstance(s, RuntimeError) and s.subject == 1100 and isinstance(s.cause, ValueError)
+    assert str(s) == "subject 1100 cannot be set up: ValueError: no keypoints"
 
 
 def test_parse_ids_takes_lists_ranges_and_negative_ids() -> None:
