@@ -42,6 +42,14 @@ the limit (0.25° per step) with half the ISC saw 0.157 (+30 %), μ0 0.378 (+4 %
 at more force error; the out-of-plane steer alone +23 % at 0.69 N. The opposite tilt signs lose 10–25 % of the
 heart against the law, as the prior's direction would make them. ``heart_steer_no_isc`` is the same aim with the
 ISC's increment cancelled whole (``isc_keep=0``).
+
+``heart_hold`` (RusCardiac-v0, residual mode): a fixed angulation toward the heart. Both tilts are driven at the
+full tilt rate to ``tilt_deg`` (:data:`HEART_HOLD_DEG`, −15° in plane and −10° out of plane) and held there, the
+ISC's increment cancelled as far as the ±1 action can (against an increment at its full step the in-plane tilt is
+held, not moved back, so the paper's image steering still pulls it off the limit where the image asks); the depth
+is the admittance law's. It is the best constant tilt of ``python -m eval.cardiac_headroom --subjects 0-39`` on
+train subjects 0–39 (+17.3 % of visible heart against the law, at a force RMSE 0.65 against 0.68 N; the next,
+−15°/−5°, +15.1 %; the corner −15°/−15°, +14.2 %).
 """
 
 from __future__ import annotations
@@ -55,7 +63,10 @@ from numpy.typing import NDArray
 
 from rus_gym.errors import UnknownNameError
 
-__all__ = ["SCRIPTED", "FanSweep", "HeartSteer", "make_scripted", "scripted_names"]
+__all__ = ["HEART_HOLD_DEG", "SCRIPTED", "FanSweep", "HeartHold", "HeartSteer", "make_scripted", "scripted_names"]
+
+HEART_HOLD_DEG = (-15.0, -10.0)
+"""``heart_hold``'s (in-plane, out-of-plane) tilt, degrees: the best constant tilt on train subjects 0–39."""
 
 
 def _unwrapped(env: Any) -> Any:
@@ -195,10 +206,43 @@ class HeartSteer(_FeatureLaw):
         return np.clip(act, -1.0, 1.0).astype(np.float32)
 
 
+class HeartHold(_FeatureLaw):
+    """The ``heart_hold`` law (module docstring) behind ``predict(obs, state, episode_start, deterministic)``."""
+
+    name = "heart_hold"
+    needed = ("law_steer", "tilt_inplane", "tilt_outplane")
+
+    def __init__(self, env: gym.Env[Any, Any], tilt_deg: tuple[float, float] = HEART_HOLD_DEG, rate: float = 1.0):
+        super().__init__(env)
+        lim = float(np.rad2deg(self._base.max_tilt))
+        t = tuple(float(x) for x in tilt_deg)
+        if len(t) != 2 or not all(np.isfinite(t)) or max(abs(t[0]), abs(t[1])) > lim + 1e-9:
+            raise ValueError(f"tilt_deg={tilt_deg!r}; allowed: (in-plane, out-of-plane) degrees within ±{lim:g}")
+        if not 0.0 < rate <= 1.0:
+            raise ValueError(f"rate={rate!r}; allowed: a fraction of the tilt-rate limit in (0, 1]")
+        self._i_law, self._i_in, self._i_out = self._idx
+        self.tilt_deg, self.rate = t, float(rate)
+        self._target = np.deg2rad(np.asarray(t))
+        self._lim = float(self._base.max_tilt)
+        self._step_rad = float(self._base.max_tilt_step)
+
+    def actions(self, features: NDArray[np.float64]) -> NDArray[np.float32]:
+        """The actions for a ``(n, n_features)`` batch of feature vectors."""
+        f = self._batch(features)
+        # the tilt errors in action units; the ISC's increment is cancelled as far as one action unit can
+        e_in = (self._target[0] - f[:, self._i_in] * self._lim) / self._step_rad
+        e_out = (self._target[1] - f[:, self._i_out] * self._lim) / self._step_rad
+        act = np.zeros((f.shape[0], 3))
+        act[:, 0] = np.clip(e_in, -self.rate, self.rate) - f[:, self._i_law]
+        act[:, 1] = np.clip(e_out, -self.rate, self.rate)
+        return np.clip(act, -1.0, 1.0).astype(np.float32)
+
+
 SCRIPTED: Mapping[str, Mapping[str, Callable[..., Any]]] = {
     "RusForensic-v0": {"fan_sweep": FanSweep},
     "RusCardiac-v0": {"heart_steer": HeartSteer,
-                      "heart_steer_no_isc": lambda env: HeartSteer(env, isc_keep=0.0)},
+                      "heart_steer_no_isc": lambda env: HeartSteer(env, isc_keep=0.0),
+                      "heart_hold": HeartHold},
 }
 """Scripted policies by env id, then name."""
 

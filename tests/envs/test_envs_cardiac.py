@@ -310,6 +310,36 @@ def test_heart_steer_turns_each_tilt_toward_the_prior_and_cancels_part_of_the_is
         absolute.close()
 
 
+def test_heart_hold_drives_both_tilts_to_its_angle_and_cancels_the_isc():
+    """``scripted:heart_hold`` on synthetic features: far from its angle each tilt moves at ``rate`` (the ISC's
+    increment cancelled on top, within the ±1 action); at its angle only the ISC is cancelled; small errors get
+    a proportional step; an angle beyond the limit is refused."""
+    from policies.registry import resolve_policy
+    from policies.scripted import HEART_HOLD_DEG, HeartHold
+
+    env = gym.make("RusCardiac-v0", subjects=SUBJECT, obs_mode="features")
+    try:
+        pol = resolve_policy("scripted:heart_hold", env, "RusCardiac-v0")
+        assert isinstance(pol, HeartHold) and pol.tilt_deg == HEART_HOLD_DEG
+        u = env.unwrapped
+        lim, step = u.max_tilt, u.max_tilt_step
+        t_in, t_out = np.deg2rad(HEART_HOLD_DEG)
+        x = np.zeros((3, len(FEATURE_NAMES)))
+        i_in, i_out, law = FEATURE_INDEX["tilt_inplane"], FEATURE_INDEX["tilt_outplane"], FEATURE_INDEX["law_steer"]
+        x[:, law] = [0.4, -0.5, 1.0]
+        x[1, [i_in, i_out]] = [t_in / lim, t_out / lim]  # at its angle
+        x[2, [i_in, i_out]] = [(t_in + 0.5 * step) / lim, (t_out - 0.25 * step) / lim]  # half a step past it
+        a = pol.actions(x)
+        np.testing.assert_allclose(a[0], [-1.0, -1.0, 0.0], atol=1e-6)  # −1 − 0.4 clipped to −1; −1 for out-of-plane
+        np.testing.assert_allclose(a[1], [0.5, 0.0, 0.0], atol=1e-6)  # the ISC's −0.5 cancelled; held out of plane
+        np.testing.assert_allclose(a[2], [-1.0, 0.25, 0.0], atol=1e-6)  # −0.5 − 1.0 clipped; +0.25 back
+        for bad, match in (({"tilt_deg": (-20.0, 0.0)}, "within ±15"), ({"rate": 0.0}, "rate=0")):
+            with pytest.raises(ValueError, match=match):
+                HeartHold(env, **bad)
+    finally:
+        env.close()
+
+
 def test_heart_steer_aims_the_beam_at_the_prior_and_sees_more_heart_than_the_paper_law():
     """On a test subject's path (seed 0) the steer turns the beam toward the plan's heart prior — the env's tilt
     signs are the ones the law assumes — and images more of the heart than ``isc_admittance`` at no more force
