@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from eval.headroom import check_tilts, cli_subjects, parse_tilts
+
 DEFAULT_TILTS: tuple[tuple[float, float], ...] = (
     *((a, b) for a in (-8.0, 0.0, 8.0) for b in (-8.0, 0.0, 8.0)), (-4.0, 0.0), (4.0, 0.0), (0.0, -4.0), (0.0, 4.0))
 """(in-plane, out-of-plane) tilts in degrees: the 3 × 3 grid at ±8° and the four ±4° single-axis tilts."""
@@ -142,25 +144,6 @@ def markdown(summary: dict[str, Any], header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def parse_tilts(spec: str) -> list[tuple[float, float]]:
-    """``"-8:0,8:0,0:8"`` → [(-8, 0), (8, 0), (0, 8)] (degrees); the law's (0, 0) is always added."""
-    out: list[tuple[float, float]] = []
-    for part in (p.strip() for p in spec.split(",")):
-        if not part:
-            continue
-        try:
-            a, b = (float(x) for x in part.split(":"))
-        except ValueError:
-            raise ValueError(f"tilts={spec!r}: {part!r} is not IN:OUT in degrees; allowed: e.g. -8:0,8:0,0:8") \
-                from None
-        if not (np.isfinite(a) and np.isfinite(b)):
-            raise ValueError(f"tilts={spec!r}: {part!r} is not finite")
-        out.append((a, b))
-    if (0.0, 0.0) not in out:
-        out.insert(0, (0.0, 0.0))
-    return out
-
-
 def headroom(subjects: Any, n_subjects: int | None = None, tilts: Sequence[tuple[float, float]] = DEFAULT_TILTS,
              segments: int = 10, seed: int = 0, segmentation: str = "label_noise",
              no_compression: bool = True, progress: bool = False,
@@ -179,10 +162,7 @@ def headroom(subjects: Any, n_subjects: int | None = None, tilts: Sequence[tuple
     env: Any = gym.make("RusMuscle-v0", **{**dict(env_kwargs or {}), "subjects": subjects, "obs_mode": "features",
                                       "segmentation": segmentation})
     u = env.unwrapped
-    lim = np.rad2deg(u.max_tilt)
-    bad = [t for t in tilts if max(abs(t[0]), abs(t[1])) > lim + 1e-9]
-    if bad:
-        raise ValueError(f"tilts={bad}: beyond the env's max_tilt_deg {lim:g}")
+    check_tilts(tilts, u.max_tilt)
     ids = list(u.subject_ids)[: n_subjects or None]
     runs: list[Run] = []
     for sid in ids:
@@ -223,11 +203,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--progress", action="store_true", help="one line per episode on stderr")
     args = ap.parse_args(argv)
     try:
-        from rus_gym.cli_args import parse_env_kwargs, parse_ids
+        from rus_gym.cli_args import parse_env_kwargs
 
-        subjects: Any = args.subjects
-        if any(c.isdigit() for c in args.subjects):
-            subjects = parse_ids(args.subjects)
+        subjects = cli_subjects(args.subjects)
         tilts = parse_tilts(args.tilts) if args.tilts else list(DEFAULT_TILTS)
         doc = headroom(subjects, args.n_subjects, tilts, args.segments, args.seed, args.segmentation,
                        not args.no_floor, args.progress, parse_env_kwargs(args.env_kwargs))
