@@ -35,18 +35,16 @@ Writes ``results.json`` and ``headroom.md`` to ``--out`` (each whole or not at a
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from eval.headroom import check_tilts, cli_subjects, parse_tilts
+from eval.headroom import check_tilts, cli_subjects, parse_tilts, write_report
 
 ENV_ID = "RusCardiac-v0"
 LAW = "isc_admittance"
@@ -305,16 +303,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from rus_gym.files import write_atomic
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     md = markdown(doc["summary"], f"{ENV_ID} tilt headroom: subjects {args.subjects} ({len(doc['subjects'])}), "
                   f"seed {doc['seed']}; ratios of mean visible heart area to the law's", doc["segments"])
-    write_atomic(out / "results.json", json.dumps(doc, indent=1).encode())
-    write_atomic(out / "headroom.md", md.encode())
-    print(md, end="")
-    print(f"wrote {out / 'results.json'} and {out / 'headroom.md'}")
+    write_report(args.out, doc, md)
     return 0
 
 

@@ -41,3 +41,19 @@ def cli_subjects(spec: str) -> Any:
     from rus_gym.cli_args import parse_ids
 
     return parse_ids(spec) if any(c.isdigit() for c in spec) else spec
+
+
+def write_report(out_dir: str, doc: dict[str, Any], md: str) -> None:
+    """``results.json`` (``doc``) and ``headroom.md`` (``md``) into ``out_dir``, each whole or not at all; the
+    table printed."""
+    import json
+    from pathlib import Path
+
+    from rus_gym.files import write_atomic
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "results.json", json.dumps(doc, indent=1).encode())
+    write_atomic(out / "headroom.md", md.encode())
+    print(md, end="")
+    print(f"wrote {out / 'results.json'} and {out / 'headroom.md'}")

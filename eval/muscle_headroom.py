@@ -23,16 +23,14 @@ Writes ``results.json`` and ``headroom.md`` to ``--out`` (each whole or not at a
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from eval.headroom import check_tilts, cli_subjects, parse_tilts
+from eval.headroom import check_tilts, cli_subjects, parse_tilts, write_report
 
 DEFAULT_TILTS: tuple[tuple[float, float], ...] = (
     *((a, b) for a in (-8.0, 0.0, 8.0) for b in (-8.0, 0.0, 8.0)), (-4.0, 0.0), (4.0, 0.0), (0.0, -4.0), (0.0, 4.0))
@@ -212,17 +210,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from rus_gym.files import write_atomic
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     md = markdown(doc["summary"], f"RusMuscle-v0 tilt headroom: subjects {args.subjects} ({len(doc['subjects'])}), "
                   f"seed {doc['seed']}, segmentation {doc['segmentation']}; the law "
                   f"{doc['summary']['law_rmse_mm']:.3f} mm, force RMSE {doc['summary']['law_force_rmse_n']:.3f} N")
-    write_atomic(out / "results.json", json.dumps(doc, indent=1).encode())
-    write_atomic(out / "headroom.md", md.encode())
-    print(md, end="")
-    print(f"wrote {out / 'results.json'} and {out / 'headroom.md'}")
+    write_report(args.out, doc, md)
     return 0
 
 
