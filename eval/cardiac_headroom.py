@@ -79,9 +79,10 @@ def _segments_of(progress: Sequence[float], segments: int) -> np.ndarray:
 
 def run_episode(env: Any, subject: int, seed: int, segments: int, tilt: tuple[float, float] | None = None,
                 policy: Any = None, name: str = "tilt") -> Run:
-    """One episode of ``env`` (features observations, residual actions) on ``subject``: ``policy`` acting
-    (``predict``, deterministic) or, with ``tilt`` (deg), both tilts driven to it at the full tilt rate and held,
-    the ISC's increment cancelled and the depth left to the law."""
+    """One episode of ``env`` (features observations) on ``subject``: ``policy`` acting (``predict``,
+    deterministic) or, with ``tilt`` (deg), both tilts driven to it at the full tilt rate and held, the depth the
+    admittance law's — in residual mode by :class:`policies.scripted.HeartHold` (the ISC's increment cancelled as
+    far as the action can), in absolute mode exactly."""
     from rus_gym.envs.base import ActionMode
     from rus_gym.envs.cardiac import FEATURE_INDEX
 
