@@ -35,8 +35,9 @@ def test_shipped_agent_loads_and_scans_the_current_env(evaluation) -> None:  # t
 
 @pytest.mark.xfail(
     strict=False,
-    reason="issue #14: on anatomy-8 the law sees 28 % more of the heart and the retrained agent (harmonic probe) "
-    "gains +12 % on the 20 test subjects (+4 % on these three, 1101 −17 %)",
+    reason="issue #14 (blocked on this bar): the retrained agent gains +12 % on the 20 test subjects (+4 % on "
+    "these three, 1101 −17 %); no constant tilt reaches +20 % there even chosen per subject in hindsight (+18.2 %, "
+    "python -m eval.cardiac_headroom --subjects test)",
 )
 def test_shipped_agent_sees_20_percent_more_heart_than_isc_admittance(evaluation) -> None:  # type: ignore[no-untyped-def]
     """Issue #14's bar, on the three demo subjects: visible heart area ≥ +20 % of isc_admittance's with the paired
