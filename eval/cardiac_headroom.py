@@ -73,56 +73,54 @@ class Run:
     seg_n: list[int] = field(default_factory=list)  # steps per progress segment
 
 
-def _segments_of(progress: Sequence[float], segments: int) -> np.ndarray:
+def _segments_of(progress: np.ndarray, segments: int) -> np.ndarray:
     return np.clip(np.floor(np.asarray(progress, np.float64) * segments).astype(np.int64), 0, segments - 1)
+
+
+class _ExactHold:
+    """Absolute mode: both tilts driven to ``tilt_deg`` at the full tilt rate and held exactly, the admittance's
+    Δz (the ``law_depth`` feature) applied by hand; SB3's ``predict`` interface."""
+
+    def __init__(self, env: Any, tilt_deg: tuple[float, float]):
+        from rus_gym.envs.cardiac import FEATURE_INDEX
+
+        u = env.unwrapped
+        self._i = FEATURE_INDEX["tilt_inplane"], FEATURE_INDEX["tilt_outplane"], FEATURE_INDEX["law_depth"]
+        self._target = np.deg2rad(np.asarray(tilt_deg, np.float64))
+        self._lim, self._step = float(u.max_tilt), float(u.max_tilt_step)
+
+    def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        i_in, i_out, i_dz = self._i
+        a = np.zeros(3, np.float32)
+        a[0] = np.clip((self._target[0] - obs[i_in] * self._lim) / self._step, -1.0, 1.0)
+        a[1] = np.clip((self._target[1] - obs[i_out] * self._lim) / self._step, -1.0, 1.0)
+        a[2] = obs[i_dz]
+        return a, state
 
 
 def run_episode(env: Any, subject: int, seed: int, segments: int, tilt: tuple[float, float] | None = None,
                 policy: Any = None, name: str = "tilt") -> Run:
-    """One episode of ``env`` (features observations) on ``subject``: ``policy`` acting (``predict``,
-    deterministic) or, with ``tilt`` (deg), both tilts driven to it at the full tilt rate and held, the depth the
-    admittance law's — in residual mode by :class:`policies.scripted.HeartHold` (the ISC's increment cancelled as
-    far as the action can), in absolute mode exactly."""
+    """One episode of ``env`` (features observations) on ``subject`` through :func:`eval.rollout.run_episode`:
+    ``policy`` acting (deterministic) or, with ``tilt`` (deg), both tilts driven to it at the full tilt rate and
+    held, the depth the admittance law's — in residual mode by :class:`policies.scripted.HeartHold` (the ISC's
+    increment cancelled as far as the action can), in absolute mode exactly."""
+    from eval.rollout import run_episode as rollout
+    from policies.scripted import HeartHold
     from rus_gym.envs.base import ActionMode
-    from rus_gym.envs.cardiac import FEATURE_INDEX
 
-    u = env.unwrapped
-    obs, _ = env.reset(seed=seed, options={"subject": subject})
-    i_in, i_out, i_dz = FEATURE_INDEX["tilt_inplane"], FEATURE_INDEX["tilt_outplane"], FEATURE_INDEX["law_depth"]
-    residual = u.action_mode is ActionMode.RESIDUAL
-    target = None if tilt is None else np.deg2rad(np.asarray(tilt, np.float64))
-    step, lim = float(u.max_tilt_step), float(u.max_tilt)
-    area, mu0, ferr, at_lim, prog, held = [], [], [], [], [], []
-    done, term = False, False
-    if tilt is not None and residual:
-        # tilt_in += (law_steer + a0) · step: the ISC's increment is cancelled as far as a0 in [−1, 1] can —
-        # against an increment at its full step the tilt is held, not moved back (policies.scripted.HeartHold)
-        from policies.scripted import HeartHold
-
-        policy, target = HeartHold(env, tilt_deg=tilt), None
-    while not done:
-        if target is not None:
-            # absolute mode: the tilt is the action's alone, and the admittance's Δz is applied by hand
-            a = np.zeros(3, np.float32)
-            a[0] = np.clip((target[0] - obs[i_in] * lim) / step, -1.0, 1.0)
-            a[1] = np.clip((target[1] - obs[i_out] * lim) / step, -1.0, 1.0)
-            a[2] = obs[i_dz]
-        else:
-            a, _ = policy.predict(obs, deterministic=True)
-        obs, _, term, trunc, info = env.step(a)
-        done = bool(term or trunc)
-        area.append(info["heart_area"])
-        mu0.append(info["mu0"])
-        ferr.append(info["force_error"])
-        at_lim.append(info["at_tilt_limit"])
-        prog.append(info["progress"])
-        held.append((info["tilt_inplane"], info["tilt_outplane"]))
-    seg = _segments_of(prog, segments)
+    if tilt is not None:
+        residual = env.unwrapped.action_mode is ActionMode.RESIDUAL
+        policy = HeartHold(env, tilt_deg=tilt) if residual else _ExactHold(env, tilt)
+    ep = rollout(env, policy, policy_name=name, seed=seed, subject=subject, reset_options={"subject": subject})
+    m, tr = ep.metrics, ep.traces
+    area = tr["heart_area"]
+    seg = _segments_of(tr["progress"], segments)
     return Run(subject=int(subject), policy=name, tilt=None if tilt is None else (float(tilt[0]), float(tilt[1])),
-               heart_area=float(np.mean(area)), mu0=float(np.mean(mu0)),
-               force_rmse=float(np.sqrt(np.mean(np.square(ferr)))), at_tilt_limit=float(np.mean(at_lim)),
-               tilt_deg_mean=tuple(float(x) for x in np.rad2deg(np.mean(held, axis=0))),  # type: ignore[arg-type]
-               steps=len(area), terminated=bool(term),
+               heart_area=m["mean_heart_area"], mu0=m["mean_mu0"], force_rmse=m["force_rmse"],
+               at_tilt_limit=m["mean_at_tilt_limit"],
+               tilt_deg_mean=(float(np.rad2deg(m["mean_tilt_inplane"])), float(np.rad2deg(m["mean_tilt_outplane"]))),
+               steps=int(m["length"]), terminated=bool(m["terminated"]),
                seg_sum=np.bincount(seg, weights=area, minlength=segments).tolist(),
                seg_n=np.bincount(seg, minlength=segments).astype(int).tolist())
 
